@@ -262,7 +262,15 @@ class Scene:
         base_position: (3,) world position of the hand root frame.
         base_orientation: (4,) world orientation (x, y, z, w) of the hand root frame.
         object_mass: kg (> 0).
-        friction: lateral friction coefficient of the object and of the hand's links.
+        friction: the Coulomb friction coefficient of every object-hand contact. Bullet
+            multiplies the two bodies' lateral frictions, so the hand's links get 1 and the
+            object gets ``friction``: a contact's coefficient is exactly this number, the
+            same ``mu`` the grasp analysis uses.
+        spinning_friction: torsional friction of every object-hand contact (m): a contact
+            resists spinning about its normal up to this length times its normal force, the
+            soft-finger contact model of SynGrasp (0: hard fingers, point contacts with
+            friction). Bullet combines it as ``s_obj * mu_hand + s_hand * mu_obj``, so the
+            object carries it and the hand's links carry 0.
         gravity: (3,) world gravity, m/s^2.
         time_step: simulation step, s (240 Hz default).
         max_force: motor force bound per joint (N m): a number for all joints, (Q,) per joint,
@@ -296,6 +304,7 @@ class Scene:
     def __init__(self, hand, obj: Primitive, *, base_position: Sequence[float] = (0.0, 0.0, 0.3),
                  base_orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
                  object_mass: float = 0.05, friction: float = 1.0,
+                 spinning_friction: float = 0.0,
                  gravity: Sequence[float] = (0.0, 0.0, -9.81), time_step: float = 1.0 / 240.0,
                  max_force: float | Sequence[float] | None = None, position_gain: float = 0.3,
                  velocity_gain: float = 1.0, breakaway: bool | None = None,
@@ -308,6 +317,8 @@ class Scene:
             raise TypeError(f"`obj` must be a hand_models.objects.Primitive, got {type(obj).__name__}")
         self.object_mass = check_positive(object_mass, "object_mass")
         self.friction = check_positive(friction, "friction", strict=False)
+        self.spinning_friction = check_positive(spinning_friction, "spinning_friction",
+                                                strict=False)
         self.time_step = check_positive(time_step, "time_step")
         self.position_gain = check_positive(position_gain, "position_gain")
         self.velocity_gain = check_positive(velocity_gain, "velocity_gain", strict=False)
@@ -354,8 +365,8 @@ class Scene:
             self._forces = forces if forces is not None else list(self.pb_hand._efforts)
             self.base_pose = self.pb_hand.base_pose()
             for idx in self.pb_hand.link_indices.values():
-                p.changeDynamics(self.pb_hand.body_id, idx, lateralFriction=self.friction,
-                                 physicsClientId=self.client)
+                p.changeDynamics(self.pb_hand.body_id, idx, lateralFriction=1.0,
+                                 spinningFriction=0.0, physicsClientId=self.client)
             pose_w = self.base_pose.to(obj.pose) @ obj.pose
             if self.object_noise > 0:
                 pose_w = pose_w.clone()
@@ -364,7 +375,8 @@ class Scene:
             self.object = obj
             self.object_world = obj.with_pose(pose_w)
             self.object_id = self.object_world.to_pybullet(self.client, mass=self.object_mass,
-                                                           friction=self.friction)
+                                                           friction=self.friction,
+                                                           spinning_friction=self.spinning_friction)
             self._initial_object = p.getBasePositionAndOrientation(
                 self.object_id, physicsClientId=self.client)
             self.movable_base = bool(movable_base)

@@ -69,7 +69,7 @@ from hand_models.objects import Cylinder
 
 from ..motion import minimum_jerk
 from .runner import Scene, SceneResult
-from .tasks import (ExecutableGrasp, TaskOutcome, _judge, grasp_trajectory, plan_executable_grasp,
+from .tasks import (ExecutableGrasp, TaskOutcome, judge_criteria, grasp_trajectory, plan_executable_grasp,
                     pre_shape_candidates)
 
 __all__ = ["carrom_task", "push_forces", "PAPER_PUSH_FORCE"]
@@ -326,7 +326,7 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
     result.info.update({"plan": plan, "aim": aim, "paper_push_force": PAPER_PUSH_FORCE,
                         "aim_error": float((result.object_pose_world[info["settle_step"], :2, 3]
                                             - aim).norm())})
-    return TaskOutcome("carrom", result, criteria, thresholds, _judge(criteria, thresholds))
+    return TaskOutcome("carrom", result, criteria, thresholds, judge_criteria(criteria, thresholds))
 
 
 def _measure(result: SceneResult, target_world: Tensor, t_settle_end: float,

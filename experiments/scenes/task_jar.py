@@ -38,7 +38,7 @@ from hand_models.objects import Cylinder, _quaternion_wxyz
 
 from ..motion import axis_angle_to_matrix, minimum_jerk
 from .runner import Scene
-from .tasks import (ExecutableGrasp, SceneTrajectory, TaskOutcome, _judge, _solve,
+from .tasks import (ExecutableGrasp, SceneTrajectory, TaskOutcome, judge_criteria, contact_ik,
                     calibrate_squeeze, grasp_trajectory, plan_executable_grasp)
 
 __all__ = ["JarScene", "jar_task", "lid_turn_from_poses"]
@@ -216,7 +216,7 @@ def _turn_segment(scene, grasp, targets: Tensor, q_prev: Tensor, centre: Tensor,
     tg = centre + (targets - centre) @ R.mT
     a_list, res = [], []
     for k in range(tg.shape[0]):
-        a_k, r_k = _solve(hand, grasp, tg[k], q_prev)
+        a_k, r_k = contact_ik(hand, grasp, tg[k], q_prev)
         if squeeze is not None:
             a_k, _ = calibrate_squeeze(scene, grasp, squeeze, targets=tg[k])
         a_list.append(a_k)
@@ -375,4 +375,4 @@ def jar_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None = No
                   "final_gap": ("<=", float(seat_tolerance)), "held": ("==", True)}
     result.info.update({"plan": plan, "trajectory": traj, "turn_history": history,
                         "gap_final": gap_end})
-    return TaskOutcome("jar", result, criteria, thresholds, _judge(criteria, thresholds))
+    return TaskOutcome("jar", result, criteria, thresholds, judge_criteria(criteria, thresholds))

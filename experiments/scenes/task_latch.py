@@ -47,7 +47,7 @@ from torch import Tensor
 from hand_models.objects import Cube, Primitive
 
 from .runner import Scene, SceneResult
-from .tasks import (ExecutableGrasp, TaskOutcome, _judge, object_motion_trajectory,
+from .tasks import (ExecutableGrasp, TaskOutcome, judge_criteria, object_motion_trajectory,
                     plan_executable_grasp)
 
 __all__ = ["Latch", "add_latch", "latch_travel", "fingertip_force", "force_rate", "latch_task",
@@ -294,4 +294,4 @@ def latch_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None = 
     thresholds = {"travel_fraction": (">=", float(min_fraction)), "held": ("==", True)}
     result.info.update(plan=plan, trajectory=traj, latch_position=pos, fingertip_force=force,
                        joint_position_end=joint_end, latch=latch)
-    return TaskOutcome("latch", result, criteria, thresholds, _judge(criteria, thresholds))
+    return TaskOutcome("latch", result, criteria, thresholds, judge_criteria(criteria, thresholds))

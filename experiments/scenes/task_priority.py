@@ -66,7 +66,7 @@ from hand_models.objects import Cylinder, Primitive, Sphere
 from ..motion import minimum_jerk
 from .analysis import detect_drop, object_displacement, rotation_vector
 from .runner import Scene, SceneResult, _poses_to_matrices, interpolate_trajectory
-from .tasks import (ExecutableGrasp, TaskOutcome, _judge, default_rotation_axis,
+from .tasks import (ExecutableGrasp, TaskOutcome, judge_criteria, default_rotation_axis,
                     object_motion_trajectory, plan_executable_grasp)
 
 __all__ = ["priority_task", "priority_trajectory", "default_rod", "FIRST_GROUP", "SECOND_GROUP"]
@@ -440,4 +440,4 @@ def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None
                   "held": ("==", True)}
     result.info.update(first=first, plan=plan, trajectory=traj,
                        steps_objects_touching=sim["steps_objects_touching"])
-    return TaskOutcome("priority", result, criteria, thresholds, _judge(criteria, thresholds))
+    return TaskOutcome("priority", result, criteria, thresholds, judge_criteria(criteria, thresholds))

@@ -41,7 +41,8 @@ from ..motion import axis_angle_to_matrix, minimum_jerk, there_and_back
 from .runner import Scene, SceneResult
 
 __all__ = ["SceneTrajectory", "grasp_trajectory", "object_motion_trajectory",
-           "default_rotation_axis", "pre_shape_candidates", "choose_pre_shape", "calibrate_squeeze", "ExecutableGrasp", "plan_executable_grasp", "TaskOutcome", "pouring_task", "make_object", "run_grasp_scene", "TASKS"]
+           "default_rotation_axis", "pre_shape_candidates", "choose_pre_shape", "calibrate_squeeze", "ExecutableGrasp", "plan_executable_grasp", "TaskOutcome", "judge_criteria",
+           "contact_ik", "pouring_task", "make_object", "run_grasp_scene", "TASKS"]
 
 #: Tasks of :func:`run_grasp_scene`.
 TASKS = ("hold", "rotate", "translate")
@@ -83,7 +84,13 @@ def _local_points(hand, grasp: GraspResult) -> Tensor:
     return torch.stack(out)
 
 
-def _solve(hand, grasp: GraspResult, targets: Tensor, q0: Tensor) -> tuple[Tensor, Tensor]:
+def contact_ik(hand, grasp: GraspResult, targets: Tensor, q0: Tensor) -> tuple[Tensor, Tensor]:
+    """Actuator values that put the grasp's touching points (fixed on their links) on
+    ``targets`` (C, 3), hand frame, by :func:`hand_models.ik.fingertip_ik` from ``q0`` (Q,).
+
+    Returns:
+        ``(a, residual)``: (A,) actuator values and the largest point residual (m).
+    """
     ik = fingertip_ik(hand, targets, links=list(grasp.links),
                       points_local=_local_points(hand, grasp), q0=q0, tol=1e-4, max_iter=200)
     return ik.a, ik.residual.amax(-1)
@@ -130,7 +137,7 @@ def grasp_trajectory(hand, grasp: GraspResult, *, squeeze: float = 0.002,
     else:
         a_pre = a_open + pre_shape * (grasp.a - a_open)
     if a_grasp is None:
-        a_sq, res = _solve(hand, grasp, grasp.points + squeeze * grasp.normals, grasp.q)
+        a_sq, res = contact_ik(hand, grasp, grasp.points + squeeze * grasp.normals, grasp.q)
     else:
         a_sq, res = a_grasp.to(dt), torch.zeros((), dtype=dt)
     t = torch.linspace(0.0, t_close, n_close, dtype=dt)
@@ -203,7 +210,7 @@ def object_motion_trajectory(hand, grasp: GraspResult, *, rotation: Sequence[flo
     a_list, res_list = [], []
     q_prev = hand.joints_from_actuators(base.a[-1])
     for k in range(targets.shape[0]):
-        a_k, r_k = _solve(hand, grasp, targets[k], q_prev)
+        a_k, r_k = contact_ik(hand, grasp, targets[k], q_prev)
         a_list.append(a_k)
         res_list.append(r_k.reshape(()))
         q_prev = hand.joints_from_actuators(a_k)
@@ -232,7 +239,7 @@ def pre_shape_candidates(hand, grasp: GraspResult,
     ``a_open + f (a_grasp - a_open)`` with the open hand."""
     out = []
     for d in retreats:
-        a, _ = _solve(hand, grasp, grasp.points - float(d) * grasp.normals, grasp.q)
+        a, _ = contact_ik(hand, grasp, grasp.points - float(d) * grasp.normals, grasp.q)
         out.append(a)
     a_open = hand.clamp_actuators(torch.zeros(hand.n_actuators, dtype=grasp.a.dtype))
     out.extend(a_open + float(f) * (grasp.a - a_open) for f in fractions)
@@ -279,7 +286,7 @@ def calibrate_squeeze(scene: Scene, grasp: GraspResult, squeeze: float = 0.002, 
     """
     hand = scene.hand
     tg = (grasp.points + squeeze * grasp.normals) if targets is None else targets.clone()
-    a, _ = _solve(hand, grasp, tg, grasp.q)
+    a, _ = contact_ik(hand, grasp, tg, grasp.q)
     for _ in range(int(iters)):
         depths = scene.finger_depths(hand.joints_from_actuators(a), grasp.fingers)
         moved = False
@@ -292,7 +299,7 @@ def calibrate_squeeze(scene: Scene, grasp: GraspResult, squeeze: float = 0.002, 
                 moved = True
         if not moved:
             break
-        a, _ = _solve(hand, grasp, tg, hand.joints_from_actuators(a))
+        a, _ = contact_ik(hand, grasp, tg, hand.joints_from_actuators(a))
     return a, tg
 
 
@@ -488,7 +495,9 @@ class TaskOutcome:
     success: bool
 
 
-def _judge(criteria: dict, thresholds: dict) -> bool:
+def judge_criteria(criteria: dict, thresholds: dict) -> bool:
+    """True when every ``criteria[key]`` meets ``thresholds[key] = (op, bound)`` with op
+    ``">="``, ``"<="`` or ``"=="``."""
     ok = True
     for key, (op, bound) in thresholds.items():
         v = criteria[key]
@@ -576,4 +585,4 @@ def pouring_task(hand="dexmart", *, cup: Primitive | None = None, angle: float =
     thresholds = {"peak_tilt": (">=", min_tilt), "final_tilt": ("<=", back_tolerance),
                   "held": ("==", True)}
     result.info["plan"] = plan
-    return TaskOutcome("pouring", result, criteria, thresholds, _judge(criteria, thresholds))
+    return TaskOutcome("pouring", result, criteria, thresholds, judge_criteria(criteria, thresholds))

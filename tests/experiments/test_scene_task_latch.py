@@ -13,7 +13,7 @@ import torch
 from experiments.scenes.runner import Scene
 from experiments.scenes.task_latch import (PAPER_FORCE_RATE, add_latch, fingertip_force,
                                            force_rate, latch_task, latch_travel)
-from experiments.scenes.tasks import _judge
+from experiments.scenes.tasks import judge_criteria
 from hand_models.hand import load_hand
 from hand_models.objects import Cube
 
@@ -42,7 +42,7 @@ def test_latch_opens_over_its_full_travel(outcome):
     assert abs(c["final_travel"] - c["joint_travel"]) < 5e-4
     assert c["peak_travel"] >= c["final_travel"]
     assert c["held"] and c["contact_fraction"] >= 0.9
-    assert outcome.success == _judge(c, outcome.thresholds)
+    assert outcome.success == judge_criteria(c, outcome.thresholds)
     assert outcome.success
     assert set(outcome.result.phases) >= {"close", "release", "hold", "move", "final"}
     # before the stroke the grasp alone has crept the latch open by ~1.2 mm, not more
