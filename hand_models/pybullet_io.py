@@ -15,8 +15,11 @@ Convention:
 
 from __future__ import annotations
 
+import atexit
 import contextlib
+import shutil
 import struct
+import tempfile
 import zlib
 from pathlib import Path
 from typing import Iterator, Sequence
@@ -29,8 +32,9 @@ from torch import Tensor
 from kernsyn_torch._checks import as_tensor, check_shape
 
 from .hand import Hand
+from .urdf_parts import UrdfPart, split_urdf
 
-__all__ = ["PyBulletHand", "render_png", "write_png", "direct_client", "pose_to_matrix"]
+__all__ = ["PyBulletHand", "HAND_COLLISION_GROUP", "render_png", "write_png", "direct_client", "pose_to_matrix"]
 
 
 @contextlib.contextmanager
@@ -52,8 +56,40 @@ def pose_to_matrix(position: Sequence[float], quaternion_xyzw: Sequence[float]) 
     return t
 
 
+#: Collision group of every link of a split hand: the parts never collide with each other
+#: (as the links of one multibody do not), and collide with every body of another group.
+HAND_COLLISION_GROUP = 1 << 6
+
+_PART_FILES: dict[tuple[str, int], list[tuple[UrdfPart, Path]]] = {}
+
+
+def _part_files(hand: Hand) -> list[tuple[UrdfPart, Path]]:
+    """The hand's split URDFs written once per process to a temporary directory (PyBullet
+    loads URDFs from files); cached by path and modification time."""
+    path = Path(hand.urdf_path)
+    key = (str(path.resolve()), path.stat().st_mtime_ns)
+    if key not in _PART_FILES:
+        parts = split_urdf(path.read_bytes())
+        tmp = Path(tempfile.mkdtemp(prefix=f"kernsyn_{hand.name}_"))
+        atexit.register(shutil.rmtree, tmp, True)
+        files = []
+        for k, part in enumerate(parts):
+            f = tmp / f"{k:02d}_{part.name}.urdf"
+            f.write_text(part.urdf)
+            files.append((part, f))
+        _PART_FILES[key] = files
+    return _PART_FILES[key]
+
+
 class PyBulletHand:
     """A hand loaded in a PyBullet client, with a fixed (default) or free base.
+
+    With ``split=True`` (fixed base only) the hand is loaded as one multibody per finger
+    plus the palm, all at the base pose (:mod:`hand_models.urdf_parts`): the same motion,
+    since a welded palm decouples the fingers, at about half the stepping cost. Every
+    method below hides the difference; code that calls PyBullet itself uses
+    :attr:`link_refs` / :attr:`joint_refs` (``(body, index)`` pairs) or the query methods
+    (:meth:`contact_points`, :meth:`closest_points`).
 
     Args:
         hand: the :class:`Hand` to load (its ``urdf_path``).
@@ -61,42 +97,77 @@ class PyBulletHand:
         base_position: (3,) world position of the hand root frame.
         base_orientation: (4,) world orientation of the root frame, quaternion (x, y, z, w).
         use_fixed_base: weld the root link to the world.
+        split: one multibody per finger (needs ``use_fixed_base``).
 
     Attributes:
-        body_id: the PyBullet body unique id.
-        joint_indices: PyBullet joint index of each of ``hand.joint_names``.
-        link_indices: ``{link_name: PyBullet link index}`` (the root link is -1).
+        body_id: the body carrying the root link (the palm part when split).
+        body_ids: every body of the hand (one unless split).
+        joint_refs: ``(body, PyBullet joint index)`` of each of ``hand.joint_names``.
+        link_refs: ``{link_name: (body, PyBullet link index)}`` (the root link is -1).
+        link_indices: ``{link_name: index}``, a hand-wide link numbering: PyBullet's link
+            index when not split (the root is -1), else the order of the links in the URDF.
+        joint_indices: ``link_indices`` of each joint's child link (PyBullet's joint index
+            when not split).
+        joint_links: the child link name of each joint.
     """
 
     def __init__(self, hand: Hand, client: int, base_position: Sequence[float] = (0.0, 0.0, 0.0),
                  base_orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0), *,
-                 use_fixed_base: bool = True) -> None:
+                 use_fixed_base: bool = True, split: bool = False) -> None:
         pos = as_tensor(base_position, "base_position")
         orn = as_tensor(base_orientation, "base_orientation")
         check_shape(pos, "base_position", (3,), batch=False)
         check_shape(orn, "base_orientation", (4,), batch=False)
         if float(orn.norm()) < 1e-9:
             raise ValueError("`base_orientation` must be a non-zero quaternion (x, y, z, w)")
+        if split and not use_fixed_base:
+            raise ValueError("`split=True` needs a fixed base: a free palm couples the fingers")
         orn = orn / orn.norm()
         self.hand = hand
         self.client = client
-        self.body_id = p.loadURDF(str(hand.urdf_path), basePosition=pos.tolist(),
-                                  baseOrientation=orn.tolist(), useFixedBase=use_fixed_base,
-                                  flags=p.URDF_USE_INERTIA_FROM_FILE, physicsClientId=client)
-        by_joint, self.link_indices, efforts = {}, {}, {}
+        self.split = bool(split)
+        files = [f for _, f in _part_files(hand)] if split else [Path(hand.urdf_path)]
+        self.body_ids: tuple[int, ...] = tuple(
+            p.loadURDF(str(f), basePosition=pos.tolist(), baseOrientation=orn.tolist(),
+                       useFixedBase=use_fixed_base, flags=p.URDF_USE_INERTIA_FROM_FILE,
+                       physicsClientId=client) for f in files)
+        self.body_id = self.body_ids[0]
         root = p.getBodyInfo(self.body_id, physicsClientId=client)[0].decode()
-        self.link_indices[root] = -1
-        for i in range(p.getNumJoints(self.body_id, physicsClientId=client)):
-            info = p.getJointInfo(self.body_id, i, physicsClientId=client)
-            by_joint[info[1].decode()] = i
-            self.link_indices[info[12].decode()] = i
-            efforts[i] = float(info[10])
-        missing = [n for n in hand.joint_names if n not in by_joint]
+        self._root = root
+        joint_ref, joint_child, efforts = {}, {}, {}
+        self.link_refs: dict[str, tuple[int, int]] = {root: (self.body_id, -1)}
+        for b in self.body_ids:
+            for i in range(p.getNumJoints(b, physicsClientId=client)):
+                info = p.getJointInfo(b, i, physicsClientId=client)
+                name, child = info[1].decode(), info[12].decode()
+                joint_ref[name], joint_child[name] = (b, i), child
+                self.link_refs[child] = (b, i)
+                efforts[name] = float(info[10])
+        missing = [n for n in hand.joint_names if n not in joint_ref]
         if missing:
             raise ValueError(f"PyBullet did not create joints {missing} of {hand.urdf_path}")
-        self.joint_indices: list[int] = [by_joint[n] for n in hand.joint_names]
-        self._efforts = [efforts[i] for i in self.joint_indices]
-        self._root = root
+        if split:
+            order = [root] + [n for n in joint_child.values()]
+            self.link_indices = {n: i - 1 for i, n in enumerate(order)}
+            for b in self.body_ids:
+                for i in range(-1, p.getNumJoints(b, physicsClientId=client)):
+                    p.setCollisionFilterGroupMask(b, i, HAND_COLLISION_GROUP,
+                                                  ~HAND_COLLISION_GROUP & 0xFFFF,
+                                                  physicsClientId=client)
+        else:
+            self.link_indices = {n: ref[1] for n, ref in self.link_refs.items()}
+        self._link_of = {ref: self.link_indices[n] for n, ref in self.link_refs.items()}
+        self._link_name = {self.link_indices[n]: n for n in self.link_refs}
+        self.joint_refs: list[tuple[int, int]] = [joint_ref[n] for n in hand.joint_names]
+        self.joint_links: list[str] = [joint_child[n] for n in hand.joint_names]
+        self.joint_indices: list[int] = [self.link_indices[c] for c in self.joint_links]
+        self._efforts = [efforts[n] for n in hand.joint_names]
+        # per body: its joint indices and their positions in q, for the Array calls
+        self._groups: list[tuple[int, list[int], list[int]]] = []
+        for b in self.body_ids:
+            cols = [k for k, (bb, _) in enumerate(self.joint_refs) if bb == b]
+            if cols:
+                self._groups.append((b, [self.joint_refs[k][1] for k in cols], cols))
         dyn = p.getDynamicsInfo(self.body_id, -1, physicsClientId=client)
         self._base_inertial = pose_to_matrix(dyn[3], dyn[4])
 
@@ -110,8 +181,8 @@ class PyBulletHand:
         """Teleport the joints to ``q`` (Q,) with ``resetJointState``; with ``hold`` also set
         the position-control targets to ``q`` so stepping keeps them there."""
         q = self._q(q)
-        for idx, value in zip(self.joint_indices, q.tolist()):
-            p.resetJointState(self.body_id, idx, value, 0.0, physicsClientId=self.client)
+        for (b, idx), value in zip(self.joint_refs, q.tolist()):
+            p.resetJointState(b, idx, value, 0.0, physicsClientId=self.client)
         if hold:
             self.set_joint_targets(q)
 
@@ -123,12 +194,30 @@ class PyBulletHand:
             forces: maximum motor force per joint (default: the URDF efforts).
         """
         q = self._q(q)
-        n = self.hand.n_joints
-        p.setJointMotorControlArray(
-            self.body_id, self.joint_indices, p.POSITION_CONTROL, targetPositions=q.tolist(),
-            targetVelocities=[0.0] * n, forces=list(forces) if forces is not None else self._efforts,
-            positionGains=[position_gain] * n, velocityGains=[velocity_gain] * n,
-            physicsClientId=self.client)
+        f = list(forces) if forces is not None else self._efforts
+        if len(f) != self.hand.n_joints:
+            raise ValueError(f"`forces` expected {self.hand.n_joints} values, got {len(f)}")
+        self.command(q.tolist(), f, [position_gain] * len(f), [velocity_gain] * len(f))
+
+    def command(self, targets: list[float], forces: list[float], position_gains: list[float],
+                velocity_gains: list[float]) -> None:
+        """Position-control command of every joint from plain lists in ``hand.joint_names``
+        order, unchecked (the fast path of a stepping loop)."""
+        for b, idx, cols in self._groups:
+            p.setJointMotorControlArray(
+                b, idx, p.POSITION_CONTROL, targetPositions=[targets[k] for k in cols],
+                targetVelocities=[0.0] * len(cols), forces=[forces[k] for k in cols],
+                positionGains=[position_gains[k] for k in cols],
+                velocityGains=[velocity_gains[k] for k in cols], physicsClientId=self.client)
+
+    def joint_values(self) -> list[float]:
+        """Current joint values as a plain list in ``hand.joint_names`` order (the fast path
+        of a stepping loop; :meth:`joint_positions` returns a tensor)."""
+        out = [0.0] * self.hand.n_joints
+        for b, idx, cols in self._groups:
+            for k, s in zip(cols, p.getJointStates(b, idx, physicsClientId=self.client)):
+                out[k] = s[0]
+        return out
 
     def set_actuators(self, a, *, reset: bool = False, forces: Sequence[float] | None = None,
                       position_gain: float = 0.3) -> Tensor:
@@ -152,8 +241,7 @@ class PyBulletHand:
 
     def joint_positions(self) -> Tensor:
         """Current joint values (Q,) float64."""
-        states = p.getJointStates(self.body_id, self.joint_indices, physicsClientId=self.client)
-        return torch.tensor([s[0] for s in states], dtype=torch.float64)
+        return torch.tensor(self.joint_values(), dtype=torch.float64)
 
     def actuator_positions(self) -> Tensor:
         """Least-squares actuator values (A,) of the current joint values."""
@@ -164,11 +252,62 @@ class PyBulletHand:
         for _ in range(int(n)):
             p.stepSimulation(physicsClientId=self.client)
 
+    # ------------------------------------------------------------------ queries
+    def link_name(self, body: int, link: int) -> str | None:
+        """The hand link of PyBullet's ``(body, link)`` (None if it is not the hand's)."""
+        i = self._link_of.get((body, link))
+        return None if i is None else self._link_name[i]
+
+    def link_index(self, body: int, link: int) -> int | None:
+        """The :attr:`link_indices` entry of PyBullet's ``(body, link)`` (None if not the
+        hand's)."""
+        return self._link_of.get((body, link))
+
+    def contact_points(self, other: int) -> list[tuple[int, tuple]]:
+        """PyBullet's contact points between body ``other`` (as body A) and the hand:
+        ``(link index, contact tuple)`` pairs, the index from :attr:`link_indices` (the
+        tuple's own link index ``[4]`` is PyBullet's, per part)."""
+        link_of = self._link_of
+        return [(link_of[(c[2], c[4])], c)
+                for c in p.getContactPoints(bodyA=other, physicsClientId=self.client)
+                if (c[2], c[4]) in link_of]
+
+    def closest_points(self, other: int, distance: float) -> list[tuple[int, tuple]]:
+        """PyBullet's closest points between body ``other`` (as body A) and the hand within
+        ``distance`` (call ``performCollisionDetection`` first when nothing was stepped):
+        ``(link index, tuple)`` pairs as :meth:`contact_points`."""
+        out = []
+        for b in self.body_ids:
+            for c in p.getClosestPoints(other, b, distance, physicsClientId=self.client):
+                out.append((self._link_of[(b, c[4])], c))
+        return out
+
+    def aabb(self, link: str | None = None) -> tuple[Tensor, Tensor]:
+        """World axis-aligned bounding box ``(lo (3,), hi (3,))`` of one link's collision
+        shapes, or of the whole hand (``link=None``)."""
+        refs = self.link_refs.values() if link is None else [self._ref(link)]
+        boxes = torch.tensor([p.getAABB(b, i, physicsClientId=self.client) for b, i in refs],
+                             dtype=torch.float64)
+        return boxes[:, 0].amin(0), boxes[:, 1].amax(0)
+
+    def _ref(self, link: str) -> tuple[int, int]:
+        if link not in self.link_refs:
+            raise ValueError(f"{self.hand.name} has no link {link!r}")
+        return self.link_refs[link]
+
     # ------------------------------------------------------------------ poses
     def base_pose(self) -> Tensor:
         """World pose (4, 4) of the hand root frame (URDF frame of the root link)."""
         pos, orn = p.getBasePositionAndOrientation(self.body_id, physicsClientId=self.client)
         return pose_to_matrix(pos, orn) @ torch.linalg.inv(self._base_inertial)
+
+    def link_pose(self, link: str) -> Tensor:
+        """World pose (4, 4) of one link's URDF frame."""
+        b, i = self._ref(link)
+        if i == -1:
+            return self.base_pose()
+        st = p.getLinkState(b, i, computeForwardKinematics=True, physicsClientId=self.client)
+        return pose_to_matrix(st[4], st[5])
 
     def link_poses(self, frame: str = "world") -> dict[str, Tensor]:
         """URDF frames of all links as ``{name: (4, 4)}``, in the world or the hand frame.
@@ -181,12 +320,15 @@ class PyBulletHand:
             raise ValueError(f"`frame` must be 'world' or 'hand', got {frame!r}")
         base = self.base_pose()
         out = {self._root: base}
-        names = [n for n in self.link_indices if n != self._root]
-        idx = [self.link_indices[n] for n in names]
-        states = p.getLinkStates(self.body_id, idx, computeForwardKinematics=True,
-                                 physicsClientId=self.client)
-        for name, st in zip(names, states):
-            out[name] = pose_to_matrix(st[4], st[5])
+        for b in self.body_ids:
+            names = [n for n, (bb, i) in self.link_refs.items() if bb == b and i >= 0]
+            idx = [self.link_refs[n][1] for n in names]
+            if not idx:
+                continue
+            states = p.getLinkStates(b, idx, computeForwardKinematics=True,
+                                     physicsClientId=self.client)
+            for name, st in zip(names, states):
+                out[name] = pose_to_matrix(st[4], st[5])
         if frame == "hand":
             inv = torch.linalg.inv(base)
             out = {k: inv @ v for k, v in out.items()}
@@ -194,12 +336,18 @@ class PyBulletHand:
 
     def link_masses(self) -> dict[str, float]:
         """Mass (kg) of every link as PyBullet sees it."""
-        return {name: float(p.getDynamicsInfo(self.body_id, i, physicsClientId=self.client)[0])
-                for name, i in self.link_indices.items()}
+        return {name: float(p.getDynamicsInfo(b, i, physicsClientId=self.client)[0])
+                for name, (b, i) in self.link_refs.items()}
+
+    def set_dynamics(self, **kw) -> None:
+        """``changeDynamics(**kw)`` on every link of the hand (e.g. ``lateralFriction``)."""
+        for b, i in self.link_refs.values():
+            p.changeDynamics(b, i, physicsClientId=self.client, **kw)
 
     def remove(self) -> None:
-        """Remove the body from the client."""
-        p.removeBody(self.body_id, physicsClientId=self.client)
+        """Remove the hand's bodies from the client."""
+        for b in self.body_ids:
+            p.removeBody(b, physicsClientId=self.client)
 
 
 def write_png(path: str | Path, image: np.ndarray) -> Path:

@@ -10,19 +10,22 @@ pipeline's adapted trajectories; the paper's tasks are :func:`pouring_task`,
 from .adapted import run_adapted_scene
 from .analysis import (GraspEvaluation, compare_grasps, detect_drop, evaluate_grasp,
                        evaluate_step, grasp_type, merge_contacts, slip, summarize)
-from .runner import CONTACT_COLUMNS, Scene, SceneResult, StepContacts, interpolate_trajectory
+from .poses import interpolate_poses
+from .records import CONTACT_COLUMNS, BodyRecord, SceneResult, StepContacts
+from .runner import Scene, interpolate_trajectory
 from .task_carrom import carrom_task
 from .task_jar import jar_task
 from .task_latch import latch_task
 from .task_priority import priority_task
 from .tasks import (ExecutableGrasp, SceneTrajectory, TaskOutcome, grasp_trajectory,
-                    make_object, object_motion_trajectory, plan_executable_grasp,
-                    pouring_task, run_grasp_scene)
+                    judge_criteria, make_object, object_motion_trajectory,
+                    plan_executable_grasp, pouring_task, run_grasp_scene)
 
-__all__ = ["Scene", "SceneResult", "StepContacts", "CONTACT_COLUMNS", "interpolate_trajectory",
+__all__ = ["Scene", "SceneResult", "StepContacts", "BodyRecord", "CONTACT_COLUMNS",
+           "interpolate_trajectory", "interpolate_poses",
            "GraspEvaluation", "compare_grasps", "detect_drop", "evaluate_grasp",
            "evaluate_step", "grasp_type", "merge_contacts", "slip", "summarize",
            "ExecutableGrasp", "SceneTrajectory", "grasp_trajectory", "make_object",
            "object_motion_trajectory", "plan_executable_grasp", "run_grasp_scene",
-           "run_adapted_scene", "TaskOutcome", "pouring_task", "jar_task", "latch_task",
+           "run_adapted_scene", "TaskOutcome", "judge_criteria", "pouring_task", "jar_task", "latch_task",
            "priority_task", "carrom_task"]

@@ -53,10 +53,7 @@ def render_states(scene, result, steps: Sequence[int], camera: dict | None = Non
     try:
         images = []
         for i in steps:
-            i = int(i)
-            if not 0 <= i < result.n_steps:
-                raise ValueError(f"step {i} outside the recorded run (0..{result.n_steps - 1})")
-            scene.set_state(result.q[i], result.object_pose_world[i], result.base_pose_at(i))
+            scene.replay(result, int(i))
             rgb, _ = render_png(scene.client, None, **cam)
             images.append(rgb)
     finally:

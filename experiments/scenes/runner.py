@@ -45,10 +45,10 @@ Convention:
 from __future__ import annotations
 
 import os
-
-from dataclasses import dataclass, field
+import time
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Sequence
 
 import numpy as np
 import pybullet as p
@@ -59,196 +59,24 @@ from hand_models.objects import Primitive
 from hand_models.pybullet_io import PyBulletHand, pose_to_matrix
 from kernsyn_torch._checks import as_tensor, check_positive, check_shape
 
-__all__ = ["Scene", "SceneResult", "StepContacts", "CONTACT_COLUMNS", "interpolate_trajectory",
-           "interpolate_poses"]
+from .poses import (interpolate_poses, interpolate_trajectory, matrices_to_quaternions,
+                    matrix_to_pos_quat, pos_quat_to_matrices)
+from .records import CONTACT_COLUMNS, BodyRecord, SceneResult, StepContacts, contact_rows
+
+__all__ = ["Scene", "SceneResult", "StepContacts", "BodyRecord", "CONTACT_COLUMNS",
+           "interpolate_trajectory", "interpolate_poses"]
 
 
 @dataclass
-class StepContacts:
-    """The object-hand contacts of one step (PyBullet's contact manifold points).
+class _Body:
+    """An extra body of a scene (:meth:`Scene.add_body`)."""
 
-    Attributes:
-        links: C hand link names.
-        points: (C, 3) contact points on the object, world frame.
-        normals: (C, 3) unit normals pointing into the object, world frame.
-        normal_forces: (C,) normal force magnitudes, N.
-        friction_forces: (C, 2) the two lateral friction forces on the object (N) along
-        friction_directions: (C, 2, 3) PyBullet's unit lateral directions, world frame.
-        distances: (C,) signed contact distances (negative: penetration), m.
-    """
-
-    links: list[str]
-    points: Tensor
-    normals: Tensor
-    normal_forces: Tensor
-    friction_forces: Tensor
-    friction_directions: Tensor
-    distances: Tensor
-
-    @property
-    def forces(self) -> Tensor:
-        """(C, 3) force each contact applies to the object: ``f_n n + f_1 d_1 + f_2 d_2``, N."""
-        return self.normal_forces[:, None] * self.normals + \
-            (self.friction_forces[:, :, None] * self.friction_directions).sum(-2)
-
-    def __len__(self) -> int:
-        return len(self.links)
-
-
-#: Columns of the flat contact table :attr:`SceneResult.contact_table`.
-CONTACT_COLUMNS = ("px", "py", "pz", "nx", "ny", "nz", "distance", "normal_force",
-                   "friction_1", "d1x", "d1y", "d1z", "friction_2", "d2x", "d2y", "d2z")
-
-
-def _contact_rows(raw: list) -> list[list[float]]:
-    """PyBullet contact tuples (object = body A, hand = body B) -> table rows.
-
-    ``contactNormalOnB`` points from the hand (B) towards the object (A), i.e. into the object.
-    The friction force on the object is minus PyBullet's ``lateralFriction1/2`` along
-    ``lateralFrictionDir1/2``: with that sign the mean contact force on a held object
-    balances its weight, with the other it does not (the equilibrium test)."""
-    return [[*c[5], *c[7], c[8], c[9], -c[10], *c[11], -c[12], *c[13]] for c in raw]
-
-
-@dataclass
-class SceneResult:
-    """Everything recorded in one :meth:`Scene.run`.
-
-    Attributes:
-        hand_name: the hand's name.
-        times: (T,) simulation time of each recorded step (after the step), s.
-        object_pose_world: (T, 4, 4) object poses, world frame.
-        object_pose: (T, 4, 4) object poses in the hand root frame.
-        q: (T, Q) measured joint angles.  q_target: (T, Q) commanded joint targets.
-        a_command: (T, A) commanded actuator values.
-        contact_table: (N, 16) every recorded contact of the run, columns
-            :data:`CONTACT_COLUMNS` (world frame; friction already as forces on the object).
-        contact_step: (N,) int64 step index of each row.  contact_link: (N,) int64 PyBullet
-            link index of each row (names in ``link_names``).
-        link_names: ``{PyBullet link index: link name}`` of the hand.
-        broken_away: (T, A) bool, the actuators in breakaway at each step.
-        base_pose: (4, 4) world pose of the hand root frame.
-        phases: ``{name: (t_start, t_end)}``.
-        release_time: when the support started fading (None: no support).
-        release_end: when it was gone.
-        object_mass, friction, time_step: the scene's parameters.
-        snapshots: ``{phase: path}`` of the PNG snapshots written.
-        gif: path of the animated GIF (None if none was written).
-        wall_time: wall-clock seconds spent in the stepping loop; cpu_time: CPU seconds of
-            this process in it (the fair figure on a shared machine).
-        commanded_motion: optional ``{"rotation": (3,), "translation": (3,), "window": (t0, t1)}``
-            the object motion the trajectory commands, in the hand frame.
-        info: free-form extras (grasp, analysis results).
-        hand: the :class:`~hand_models.hand.Hand` that ran (for the analysis).
-        base_poses: (T, 4, 4) recorded world poses of the hand root frame when the base is
-            movable (None for a welded base); ``object_pose`` is relative to them.
-    """
-
-    hand_name: str
-    times: Tensor
-    object_pose_world: Tensor
-    object_pose: Tensor
-    q: Tensor
-    q_target: Tensor
-    a_command: Tensor
-    contact_table: Tensor
-    contact_step: Tensor
-    contact_link: Tensor
-    link_names: dict[int, str]
-    broken_away: Tensor
-    base_pose: Tensor
-    phases: dict[str, tuple[float, float]]
-    release_time: float | None
-    release_end: float | None
-    object_mass: float
-    friction: float
-    time_step: float
-    snapshots: dict[str, Path] = field(default_factory=dict)
-    gif: Path | None = None
-    wall_time: float = 0.0
-    cpu_time: float = 0.0
-    commanded_motion: dict | None = None
-    info: dict = field(default_factory=dict)
-    hand: Any = field(default=None, repr=False)
-    base_poses: Tensor | None = None
-
-    def base_pose_at(self, step: int) -> Tensor:
-        """(4, 4) world pose of the hand root frame at ``step`` (the fixed base pose unless
-        the base moved)."""
-        return self.base_pose if self.base_poses is None else self.base_poses[step]
-
-    @property
-    def n_steps(self) -> int:
-        return int(self.times.shape[0])
-
-    @property
-    def real_time_factor(self) -> float:
-        """Simulated seconds per wall-clock second of the stepping loop."""
-        return float(self.times[-1]) / max(self.wall_time, 1e-12)
-
-    @property
-    def real_time_factor_cpu(self) -> float:
-        """Simulated seconds per CPU second of the stepping loop."""
-        return float(self.times[-1]) / max(self.cpu_time, 1e-12)
-
-    def contacts_at(self, step: int) -> StepContacts:
-        """The contacts recorded at ``step`` (negative indices count from the end)."""
-        i = int(step) + (self.n_steps if int(step) < 0 else 0)
-        if not 0 <= i < self.n_steps:
-            raise ValueError(f"step {step} outside the recorded run (0..{self.n_steps - 1})")
-        sel = torch.nonzero(self.contact_step == i).flatten()
-        t = self.contact_table[sel]
-        return StepContacts(
-            links=[self.link_names.get(int(k), str(int(k))) for k in self.contact_link[sel]],
-            points=t[:, 0:3], normals=t[:, 3:6], normal_forces=t[:, 7],
-            friction_forces=t[:, [8, 12]],
-            friction_directions=torch.stack([t[:, 9:12], t[:, 13:16]], dim=1),
-            distances=t[:, 6])
-
-    def contact_counts(self) -> Tensor:
-        """(T,) int64 number of contact points at each step."""
-        return torch.bincount(self.contact_step, minlength=self.n_steps)
-
-    def total_normal_force(self) -> Tensor:
-        """(T,) sum of the contact normal forces at each step, N."""
-        out = torch.zeros(self.n_steps, dtype=torch.float64)
-        return out.index_add_(0, self.contact_step, self.contact_table[:, 7])
-
-    def total_contact_force(self) -> Tensor:
-        """(T, 3) sum of the contact forces on the object at each step, world frame, N."""
-        t = self.contact_table
-        f = t[:, 7:8] * t[:, 3:6] + t[:, 8:9] * t[:, 9:12] + t[:, 12:13] * t[:, 13:16]
-        out = torch.zeros(self.n_steps, 3, dtype=torch.float64)
-        return out.index_add_(0, self.contact_step, f)
-
-    def step_at(self, t: float) -> int:
-        """Index of the last recorded step at or before time ``t`` (clamped to the run)."""
-        i = int(torch.searchsorted(self.times, torch.tensor(float(t) + 1e-9,
-                                                             dtype=self.times.dtype))) - 1
-        return min(max(i, 0), self.n_steps - 1)
-
-    def summary(self) -> dict:
-        """Headline numbers (grasp type, drop, displacement, motion, analysis) as a dict of
-        plain Python values; see :func:`experiments.scenes.analysis.summarize`."""
-        from .analysis import summarize
-
-        return summarize(self)
-
-
-def interpolate_trajectory(t: Tensor, x: Tensor, times: Tensor) -> Tensor:
-    """Piecewise-linear interpolation of ``x (T, D)`` sampled at increasing ``t (T,)`` onto
-    ``times (N,)``, holding the end values outside ``[t_0, t_{T-1}]``.
-
-    Returns:
-        (N, D) interpolated values.
-    """
-    idx = torch.searchsorted(t, times, right=True).clamp(1, t.shape[0] - 1) if t.shape[0] > 1 \
-        else torch.ones_like(times, dtype=torch.long)
-    if t.shape[0] == 1:
-        return x[:1].expand(times.shape[0], -1).clone()
-    t0, t1 = t[idx - 1], t[idx]
-    w = ((times - t0) / (t1 - t0)).clamp(0.0, 1.0)[:, None]
-    return x[idx - 1] + w * (x[idx] - x[idx - 1])
+    name: str
+    body_id: int
+    joints: tuple[int, ...]
+    initial_pose: tuple
+    initial_joints: list[float]
+    mass: float
 
 
 class Scene:
@@ -291,6 +119,10 @@ class Scene:
         movable_base: hold the hand's base by a stiff fixed constraint instead of welding it,
             so :meth:`run` can move it (``base_poses``: a wrist carried by an arm).
         base_force: force bound (N) of that constraint.
+        split_fingers: load the hand as one multibody per finger
+            (:class:`~hand_models.pybullet_io.PyBulletHand` ``split``): the same dynamics
+            with a welded palm at about half the stepping cost. None: whenever the base is
+            welded (a movable base couples the fingers, so it keeps one multibody).
         coupling: ``"follow"``: a coupled joint tracks ``ratio * (measured master angle)``
             (a rigid linkage: a blocked master stops it too); ``"command"``: every joint
             tracks ``coupling @ a + offset`` of the command.
@@ -312,7 +144,8 @@ class Scene:
                  solver_residual: float = 1e-4,
                  object_noise: float = 0.0, seed: int = 0, gui: bool = False,
                  spawn_tolerance: float = 1e-3, coupling: str = "follow",
-                 movable_base: bool = False, base_force: float = 1e3) -> None:
+                 movable_base: bool = False, base_force: float = 1e3,
+                 split_fingers: bool | None = None) -> None:
         if not isinstance(obj, Primitive):
             raise TypeError(f"`obj` must be a hand_models.objects.Primitive, got {type(obj).__name__}")
         self.object_mass = check_positive(object_mass, "object_mass")
@@ -360,13 +193,14 @@ class Scene:
                                         deterministicOverlappingPairs=1,
                                         physicsClientId=self.client)
             p.setGravity(*g.tolist(), physicsClientId=self.client)
+            self.split_fingers = (not movable_base) if split_fingers is None \
+                else bool(split_fingers)
             self.pb_hand = PyBulletHand(hand, self.client, base_position, base_orientation,
-                                        use_fixed_base=not movable_base)
+                                        use_fixed_base=not movable_base,
+                                        split=self.split_fingers)
             self._forces = forces if forces is not None else list(self.pb_hand._efforts)
             self.base_pose = self.pb_hand.base_pose()
-            for idx in self.pb_hand.link_indices.values():
-                p.changeDynamics(self.pb_hand.body_id, idx, lateralFriction=1.0,
-                                 spinningFriction=0.0, physicsClientId=self.client)
+            self.pb_hand.set_dynamics(lateralFriction=1.0, spinningFriction=0.0)
             pose_w = self.base_pose.to(obj.pose) @ obj.pose
             if self.object_noise > 0:
                 pose_w = pose_w.clone()
@@ -374,11 +208,14 @@ class Scene:
                     3, generator=self.generator, dtype=torch.float64).to(pose_w)
             self.object = obj
             self.object_world = obj.with_pose(pose_w)
-            self.object_id = self.object_world.to_pybullet(self.client, mass=self.object_mass,
-                                                           friction=self.friction,
-                                                           spinning_friction=self.spinning_friction)
+            self.object_joints: tuple[int, ...] = ()
+            self.object_id = self.build_object(self.object_world)
             self._initial_object = p.getBasePositionAndOrientation(
                 self.object_id, physicsClientId=self.client)
+            self._initial_object_joints = [
+                p.getJointState(self.object_id, j, physicsClientId=self.client)[0]
+                for j in self.object_joints]
+            self.bodies: dict[str, _Body] = {}
             self.movable_base = bool(movable_base)
             self._base_force = check_positive(base_force, "base_force")
             self._initial_base = p.getBasePositionAndOrientation(
@@ -387,8 +224,8 @@ class Scene:
             if self.movable_base:
                 # parent frame: the URDF root frame seen from the base's inertial frame
                 inv_in = torch.linalg.inv(self.pb_hand._base_inertial)
-                pos, orn = _matrix_to_pos_quat(self.base_pose)
-                ppos, porn = _matrix_to_pos_quat(inv_in)
+                pos, orn = matrix_to_pos_quat(self.base_pose)
+                ppos, porn = matrix_to_pos_quat(inv_in)
                 self._base_constraint = p.createConstraint(
                     self.pb_hand.body_id, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], ppos, pos,
                     parentFrameOrientation=porn, childFrameOrientation=orn,
@@ -406,6 +243,93 @@ class Scene:
         self.coupling_mode = coupling
         self._followers = self._find_followers()
         self._closed = False
+
+    # ------------------------------------------------------------------ bodies
+    def build_object(self, object_world: Primitive) -> int:
+        """Create the scene's object in the client and return its body id.
+
+        The extension point for articulated objects: a subclass may build any multibody
+        whose *base* is the object (the runner records the base's pose and the base-hand
+        contacts), and list the joints to record every step in ``self.object_joints``
+        (their values at build time are restored at the start of every run). The default
+        is a single rigid body of ``object_world`` with the scene's mass and friction.
+
+        Args:
+            object_world: the object with its world pose.
+        """
+        return object_world.to_pybullet(self.client, mass=self.object_mass,
+                                        friction=self.friction,
+                                        spinning_friction=self.spinning_friction)
+
+    def add_body(self, body: Primitive | int, *, name: str, mass: float = 0.05,
+                 friction: float | None = None, joints: Sequence[int] = (),
+                 rgba: Sequence[float] = (0.2, 0.4, 0.8, 1.0)) -> int:
+        """Add another body to the scene: recorded every step like the object (pose,
+        contacts with the hand, the listed joints), reset to its initial state at the start
+        of every run, checked for collision with the hand at the first posture, and
+        optionally held by a fading support (:meth:`run` ``body_releases``).
+
+        Args:
+            body: a :class:`~hand_models.objects.Primitive` posed in the **hand frame**
+                (created here with ``mass`` and ``friction``), or the id of a body already
+                built in :attr:`client` (its dynamics are left as they are).
+            name: the body's name in :attr:`SceneResult.bodies` (not ``"object"``).
+            mass: kg, for a primitive (> 0; 0 makes a static body).
+            friction: contact friction coefficient of a primitive (default the scene's).
+            joints: joint indices of the body to record every step.
+            rgba: colour of a primitive.
+
+        Returns:
+            The PyBullet body id.
+
+        Raises:
+            ValueError: a duplicate or reserved name, a bad body id or joint index.
+        """
+        self._check_open()
+        if not isinstance(name, str) or not name or name == "object" or name in self.bodies:
+            raise ValueError(f"`name` must be a new non-empty name other than 'object', got "
+                             f"{name!r}")
+        if isinstance(body, Primitive):
+            mass = check_positive(mass, "mass", strict=False)
+            mu = self.friction if friction is None else check_positive(friction, "friction",
+                                                                       strict=False)
+            world = body.with_pose(self.base_pose.to(body.pose) @ body.pose)
+            body_id = world.to_pybullet(self.client, mass=mass, friction=mu,
+                                        spinning_friction=self.spinning_friction,
+                                        rgba=tuple(rgba))
+        elif isinstance(body, int) and not isinstance(body, bool):
+            if not 0 <= body < p.getNumBodies(physicsClientId=self.client) or \
+                    body in (self.object_id, *self.pb_hand.body_ids):
+                raise ValueError(f"`body` {body} is not an extra body of this client")
+            body_id = body
+            mass = float(p.getDynamicsInfo(body_id, -1, physicsClientId=self.client)[0])
+        else:
+            raise TypeError(f"`body` must be a Primitive or a PyBullet body id, got "
+                            f"{type(body).__name__}")
+        n_j = p.getNumJoints(body_id, physicsClientId=self.client)
+        joints = tuple(int(j) for j in joints)
+        if any(not 0 <= j < n_j for j in joints):
+            raise ValueError(f"`joints` {joints} out of range for a body with {n_j} joints")
+        self.bodies[name] = _Body(
+            name, body_id, joints,
+            p.getBasePositionAndOrientation(body_id, physicsClientId=self.client),
+            [p.getJointState(body_id, j, physicsClientId=self.client)[0] for j in joints],
+            float(mass))
+        return body_id
+
+    def reset_bodies(self) -> None:
+        """Put the object and every extra body back at their initial poses and joint values,
+        at rest."""
+        cid = self.client
+        items = [(self.object_id, self._initial_object, self.object_joints,
+                  self._initial_object_joints)]
+        items += [(b.body_id, b.initial_pose, b.joints, b.initial_joints)
+                  for b in self.bodies.values()]
+        for body, pose, joints, values in items:
+            p.resetBasePositionAndOrientation(body, *pose, physicsClientId=cid)
+            p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+            for j, v in zip(joints, values):
+                p.resetJointState(body, j, v, 0.0, physicsClientId=cid)
 
     # ------------------------------------------------------------------ lifecycle
     def __enter__(self) -> "Scene":
@@ -448,10 +372,7 @@ class Scene:
         whose followers lie on the master's finger, downstream of it."""
         hand = self.hand
         groups = []
-        child = {}
-        for j, idx in enumerate(self.pb_hand.joint_indices):
-            info = p.getJointInfo(self.pb_hand.body_id, idx, physicsClientId=self.client)
-            child[j] = info[12].decode()
+        child = dict(enumerate(self.pb_hand.joint_links))
         for k, name in enumerate(hand.actuator_names):
             rows = torch.nonzero(hand.coupling[:, k]).flatten().tolist()
             if len(rows) < 2 or name not in hand.joint_names:
@@ -467,16 +388,17 @@ class Scene:
     # ------------------------------------------------------------------ state
     def _closest_points(self, q, distance: float) -> list:
         """PyBullet's closest points between the object at its spawn pose and the hand
-        teleported to posture ``q`` (Q,), within ``distance``."""
+        teleported to posture ``q`` (Q,), within ``distance``: ``(link index, tuple)``."""
+        return self._closest_points_of(self.object_id, q, distance)
+
+    def _closest_points_of(self, body: int, q, distance: float) -> list:
         self._check_open()
         q = as_tensor(q, "q", dtype=torch.float64)
         check_shape(q, "q", (self.hand.n_joints,), batch=False)
-        p.resetBasePositionAndOrientation(self.object_id, *self._initial_object,
-                                          physicsClientId=self.client)
+        self.reset_bodies()
         self.pb_hand.set_joint_positions(q, hold=False)
         p.performCollisionDetection(physicsClientId=self.client)
-        return p.getClosestPoints(self.object_id, self.pb_hand.body_id, distance,
-                                  physicsClientId=self.client)
+        return self.pb_hand.closest_points(body, distance)
 
     def penetration(self, q) -> tuple[float, str | None, Tensor | None]:
         """Deepest penetration of the object (at its spawn pose) into the hand at posture
@@ -490,9 +412,9 @@ class Scene:
         pts = self._closest_points(q, 0.0)
         if not pts:
             return 0.0, None, None
-        worst = min(pts, key=lambda c: c[8])
+        link, worst = min(pts, key=lambda kc: kc[1][8])
         normal = self.base_pose[:3, :3].mT @ torch.tensor(worst[7], dtype=torch.float64)
-        return (max(0.0, -float(worst[8])), self._link_name.get(worst[4], str(worst[4])),
+        return (max(0.0, -float(worst[8])), self._link_name.get(link, str(link)),
                 normal)
 
     def finger_depths(self, q, fingers: Sequence[str], reach: float = 0.03
@@ -504,20 +426,26 @@ class Scene:
         pts = self._closest_points(q, reach)
         out: dict[str, tuple[float, Tensor | None]] = {f: (-reach, None) for f in fingers}
         R = self.base_pose[:3, :3].mT
-        for c in pts:
-            f = self.hand.finger_of_link(self._link_name.get(c[4], ""))
+        for link, c in pts:
+            f = self.hand.finger_of_link(self._link_name.get(link, ""))
             if f in out and -c[8] > out[f][0]:
                 out[f] = (-float(c[8]), R @ torch.tensor(c[7], dtype=torch.float64))
         return out
 
     def _check_spawn(self, q0: Tensor) -> None:
-        depth, link, _ = self.penetration(q0)
-        if depth > self.spawn_tolerance:
-            raise ValueError(
-                f"object spawned in collision with the hand: it penetrates link {link!r} by "
-                f"{depth * 1e3:.1f} mm at the trajectory's first posture (tolerance "
-                f"{self.spawn_tolerance * 1e3:.1f} mm); start from a more open pre-shape or "
-                "move the object")
+        for what, body in [("object", self.object_id)] + [
+                (f"body {b.name!r}", b.body_id) for b in self.bodies.values()]:
+            pts = self._closest_points_of(body, q0, 0.0)
+            if not pts:
+                continue
+            link, worst = min(pts, key=lambda kc: kc[1][8])
+            depth = max(0.0, -float(worst[8]))
+            if depth > self.spawn_tolerance:
+                raise ValueError(
+                    f"{what} spawned in collision with the hand: it penetrates link "
+                    f"{self._link_name.get(link, str(link))!r} by {depth * 1e3:.1f} mm at the "
+                    f"trajectory's first posture (tolerance {self.spawn_tolerance * 1e3:.1f} "
+                    "mm); start from a more open pre-shape or move it")
 
     def object_pose_world(self) -> Tensor:
         """Current (4, 4) world pose of the object."""
@@ -544,23 +472,44 @@ class Scene:
         rgb, _ = render_png(self.client, path, **cam)
         return rgb
 
-    def set_state(self, q: Tensor, object_pose_world: Tensor, base_pose: Tensor | None = None
+    def set_state(self, q: Tensor, object_pose_world: Tensor, base_pose: Tensor | None = None,
+                  *, object_joints: Sequence[float] | None = None,
+                  bodies: dict[str, tuple[Tensor, Sequence[float] | None]] | None = None
                   ) -> None:
-        """Teleport the hand joints (Q,), the object (4, 4 world pose) and, for a movable
-        base, the hand root (4, 4 world pose), zero velocities (used to replay recorded
-        steps for rendering)."""
-        from hand_models.objects import _quaternion_wxyz
-
+        """Teleport the hand joints (Q,), the object (4, 4 world pose, and its recorded
+        joints), the extra bodies (``{name: (4, 4 world pose, joint values or None)}``) and,
+        for a movable base, the hand root (4, 4 world pose), zero velocities (used to replay
+        recorded steps for rendering)."""
+        cid = self.client
         if base_pose is not None and self.movable_base:
             T = base_pose.to(torch.float64) @ self.pb_hand._base_inertial
-            pos, orn = _matrix_to_pos_quat(T)
-            p.resetBasePositionAndOrientation(self.pb_hand.body_id, pos, orn,
-                                              physicsClientId=self.client)
+            pos, orn = matrix_to_pos_quat(T)
+            p.resetBasePositionAndOrientation(self.pb_hand.body_id, pos, orn, physicsClientId=cid)
         self.pb_hand.set_joint_positions(q, hold=False)
-        w, x, y, z = _quaternion_wxyz(object_pose_world[:3, :3].to(torch.float64)).tolist()
-        p.resetBasePositionAndOrientation(self.object_id, object_pose_world[:3, 3].tolist(),
-                                          [x, y, z, w], physicsClientId=self.client)
-        p.resetBaseVelocity(self.object_id, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+        items = [(self.object_id, object_pose_world, self.object_joints, object_joints)]
+        for name, (pose, values) in (bodies or {}).items():
+            if name not in self.bodies:
+                raise ValueError(f"no extra body {name!r} in this scene")
+            items.append((self.bodies[name].body_id, pose, self.bodies[name].joints, values))
+        for body, pose, joints, values in items:
+            if values is not None:  # joints first: a joint moves the links, not the base
+                for j, v in zip(joints, [float(v) for v in values]):
+                    p.resetJointState(body, j, v, 0.0, physicsClientId=cid)
+            pos, orn = matrix_to_pos_quat(pose.to(torch.float64))
+            p.resetBasePositionAndOrientation(body, pos, orn, physicsClientId=cid)
+            p.resetBaseVelocity(body, [0, 0, 0], [0, 0, 0], physicsClientId=cid)
+
+    def replay(self, result: SceneResult, step: int) -> None:
+        """Put the whole scene (hand, base, object and extra bodies, with their recorded
+        joints) in the state ``result`` recorded at ``step``."""
+        i = int(step)
+        if not 0 <= i < result.n_steps:
+            raise ValueError(f"step {i} outside the recorded run (0..{result.n_steps - 1})")
+        self.set_state(
+            result.q[i], result.object_pose_world[i], result.base_pose_at(i),
+            object_joints=None if result.object_joints is None else result.object_joints[i],
+            bodies={n: (b.pose_world[i], None if b.joints is None else b.joints[i])
+                    for n, b in result.bodies.items() if n in self.bodies})
 
     # ------------------------------------------------------------------ run
     def _commands(self, t, q, a) -> tuple[Tensor, Tensor]:
@@ -594,6 +543,7 @@ class Scene:
     def run(self, t, q=None, *, a=None, duration: float | None = None,
             phases: dict[str, tuple[float, float]] | None = None,
             release_time: float | None = None, release_duration: float = 0.25,
+            body_releases: dict[str, tuple[float, float]] | None = None,
             record: bool = True, commanded_motion: dict | None = None,
             snapshots: str | Path | None = None, gif: str | Path | None = None,
             camera: dict | None = None, gif_fps: float = 10.0,
@@ -607,8 +557,10 @@ class Scene:
             duration: simulated time (default the last time stamp; the last command is held
                 beyond it).
             phases: ``{name: (t_start, t_end)}`` for the record and the snapshots.
-            release_time: when the support starts fading (None: no support).
+            release_time: when the object's support starts fading (None: no support).
             release_duration: how long it fades (s, >= 0).
+            body_releases: ``{name: (release_time, release_duration)}``: a fading support
+                for extra bodies (:meth:`add_body`); bodies not listed have none.
             record: record the contacts of every step (poses and joints are always kept).
             commanded_motion: the object motion the trajectory commands, stored for the
                 analysis (see :class:`SceneResult`).
@@ -627,10 +579,8 @@ class Scene:
 
         Raises:
             ValueError: trajectory of the wrong length or joint count, non-increasing times,
-                NaN, bad phases, or an object spawned in collision with the hand.
+                NaN, bad phases or releases, or a body spawned in collision with the hand.
         """
-        import time as _time
-
         self._check_open()
         t, a_traj = self._commands(t, q, a)
         hand = self.hand
@@ -641,7 +591,19 @@ class Scene:
         for k, v in phases.items():
             if len(v) != 2 or not float(v[0]) <= float(v[1]):
                 raise ValueError(f"phase {k!r} must be (t_start, t_end) with t_start <= t_end, got {v}")
-        release_duration = check_positive(release_duration, "release_duration", strict=False)
+        releases: dict[str, tuple[float, float]] = {}
+        if release_time is not None:
+            releases["object"] = (float(release_time),
+                                  check_positive(release_duration, "release_duration",
+                                                 strict=False))
+        for name, rel in (body_releases or {}).items():
+            if name not in self.bodies:
+                raise ValueError(f"`body_releases` names {name!r}, not a body of this scene "
+                                 f"(bodies: {sorted(self.bodies)})")
+            if len(rel) != 2:
+                raise ValueError(f"`body_releases[{name!r}]` must be (release_time, duration)")
+            releases[name] = (float(rel[0]), check_positive(rel[1], f"body_releases[{name!r}]",
+                                                            strict=False))
         sim_t = torch.arange(n_steps, dtype=torch.float64) * dt  # command time of each step
         a_cmd = interpolate_trajectory(t, a_traj, sim_t)
         q_cmd = a_cmd @ hand.coupling.to(a_cmd).mT + hand.coupling_offset.to(a_cmd)
@@ -652,61 +614,66 @@ class Scene:
             bp = as_tensor(base_poses, "base_poses", dtype=torch.float64)
             check_shape(bp, "base_poses", (t.shape[0], 4, 4), batch=False)
             per_step = interpolate_poses(t, bp, sim_t + dt)
-            quats = _matrices_to_quaternions(per_step[:, :3, :3])
+            quats = matrices_to_quaternions(per_step[:, :3, :3])
             base_cmd = (per_step[:, :3, 3].tolist(), quats.tolist())
         if self.movable_base:
             p.resetBasePositionAndOrientation(self.pb_hand.body_id, *self._initial_base,
                                               physicsClientId=self.client)
             p.resetBaseVelocity(self.pb_hand.body_id, [0, 0, 0], [0, 0, 0],
                                 physicsClientId=self.client)
-            pos0, orn0 = _matrix_to_pos_quat(self.base_pose)
+            pos0, orn0 = matrix_to_pos_quat(self.base_pose)
             p.changeConstraint(self._base_constraint, pos0, orn0, maxForce=self._base_force,
                                physicsClientId=self.client)
-        # start: hand at the first posture, object back at its spawn pose
-        p.resetBasePositionAndOrientation(self.object_id, *self._initial_object,
-                                          physicsClientId=self.client)
-        p.resetBaseVelocity(self.object_id, [0, 0, 0], [0, 0, 0], physicsClientId=self.client)
+        # start: hand at the first posture, every body back at its initial state
         self._check_spawn(q_cmd[0])
-        support = None
-        if release_time is not None:
-            pos, orn = self._initial_object
-            support = p.createConstraint(self.object_id, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0],
-                                         [0, 0, 0], pos, childFrameOrientation=orn,
-                                         physicsClientId=self.client)
-            support_force = 1e3 * self.object_mass * max(float(self.gravity.norm()), 1.0)
-            p.changeConstraint(support, maxForce=support_force, physicsClientId=self.client)
-        release_end = None if release_time is None else float(release_time) + release_duration
+        self.reset_bodies()
+        g = max(float(self.gravity.norm()), 1.0)
+        supports = []  # [constraint, full force, release time, duration]
+        for name, (t0, dur) in releases.items():
+            body = self.object_id if name == "object" else self.bodies[name].body_id
+            mass = self.object_mass if name == "object" else self.bodies[name].mass
+            pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=self.client)
+            c = p.createConstraint(body, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos,
+                                   childFrameOrientation=orn, physicsClientId=self.client)
+            f0 = 1e3 * max(mass, 1e-3) * g
+            p.changeConstraint(c, maxForce=f0, physicsClientId=self.client)
+            supports.append([c, f0, t0, dur])
 
-        body, cid, joints = self.pb_hand.body_id, self.client, self.pb_hand.joint_indices
+        pbh, cid = self.pb_hand, self.client
+        body = pbh.body_id
         n_q, n_a = hand.n_joints, hand.n_actuators
         targets = q_cmd.tolist()
         a_list = a_cmd.tolist()
-        forces, zeros = list(self._forces), [0.0] * n_q
+        forces = list(self._forces)
         kp, kv = [self.position_gain] * n_q, [self.velocity_gain] * n_q
         groups = self._breakaway_groups
-        group_link = [self.pb_hand.link_indices[g[3]] for g in groups]
+        group_link = [pbh.link_indices[g[3]] for g in groups]
         coupling = hand.coupling.tolist()
         offset = hand.coupling_offset.tolist()
         locked: dict[int, float] = {}  # group -> blocked master angle
-        poses = np.empty((n_steps, 7))
+        obj_id = self.object_id
+        extra = list(self.bodies.values())
+        tracked = [(obj_id, self.object_joints)] + [(b.body_id, b.joints) for b in extra]
+        poses = np.empty((1 + len(extra), n_steps, 7))
+        joint_rec = [np.empty((n_steps, len(j))) for _, j in tracked]
         q_meas = np.empty((n_steps, n_q))
         q_tgt = np.empty((n_steps, n_q))
         broken = np.zeros((n_steps, n_a), dtype=bool)
         base_rec = np.empty((n_steps, 7)) if self.movable_base else None
+        touching_obj = np.zeros((len(extra), n_steps), dtype=bool)
         base_c, base_f = self._base_constraint, self._base_force
-        rows: list = []
-        row_step: list = []
-        row_link: list = []
+        rows: list[list] = [[] for _ in tracked]
+        row_step: list[list] = [[] for _ in tracked]
+        row_link: list[list] = [[] for _ in tracked]
         last_raw: list = []
-        obj_id = self.object_id
-        start, cpu_start = _time.perf_counter(), _time.process_time()
-        q_now = [s[0] for s in p.getJointStates(body, joints, physicsClientId=cid)]
+        start, cpu_start = time.perf_counter(), time.process_time()
+        q_now = pbh.joint_values()
         follow = self._followers if self.coupling_mode == "follow" else []
         group_of = {k: gi for gi, (k, *_rest) in enumerate(groups)}
         for i in range(n_steps):
             tgt = list(targets[i])
             if groups:
-                touching = {c[4] for c in last_raw}
+                touching = {k for k, _ in last_raw}
                 for gi, (k, m, _fol, _link) in enumerate(groups):
                     if gi in locked:
                         cmd_m = coupling[m][k] * a_list[i][k] + offset[m]
@@ -722,21 +689,18 @@ class Scene:
             for j, m, k, ratio, off_j, off_m in follow:
                 if group_of.get(k) not in locked:  # engaged: rigid coupling to the master
                     tgt[j] = ratio * (q_now[m] - off_m) + off_j
-            p.setJointMotorControlArray(body, joints, p.POSITION_CONTROL, targetPositions=tgt,
-                                        targetVelocities=zeros, forces=forces,
-                                        positionGains=kp, velocityGains=kv,
-                                        physicsClientId=cid)
-            if support is not None:
-                tc = i * dt
-                if tc >= release_time:
-                    frac = 0.0 if release_duration == 0 else \
-                        max(0.0, 1.0 - (tc - release_time) / release_duration)
-                    if frac <= 0.0:
-                        p.removeConstraint(support, physicsClientId=cid)
-                        support = None
-                    else:
-                        p.changeConstraint(support, maxForce=support_force * frac ** 3,
-                                           physicsClientId=cid)
+            pbh.command(tgt, forces, kp, kv)
+            tc = i * dt
+            for sup in supports:
+                c, f0, t0, dur = sup
+                if c is None or tc < t0:
+                    continue
+                frac = 0.0 if dur == 0 else max(0.0, 1.0 - (tc - t0) / dur)
+                if frac <= 0.0:
+                    p.removeConstraint(c, physicsClientId=cid)
+                    sup[0] = None
+                else:
+                    p.changeConstraint(c, maxForce=f0 * frac ** 3, physicsClientId=cid)
             if base_cmd is not None:
                 p.changeConstraint(base_c, base_cmd[0][i], base_cmd[1][i], maxForce=base_f,
                                    physicsClientId=cid)
@@ -744,42 +708,79 @@ class Scene:
             if base_rec is not None:
                 bpos, born = p.getBasePositionAndOrientation(body, physicsClientId=cid)
                 base_rec[i, :3], base_rec[i, 3:] = bpos, born
-            pos, orn = p.getBasePositionAndOrientation(obj_id, physicsClientId=cid)
-            poses[i, :3], poses[i, 3:] = pos, orn
-            q_now = [s[0] for s in p.getJointStates(body, joints, physicsClientId=cid)]
+            for k, (b, joints) in enumerate(tracked):
+                pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=cid)
+                poses[k, i, :3], poses[k, i, 3:] = pos, orn
+                if joints:
+                    joint_rec[k][i] = [s[0] for s in p.getJointStates(b, joints,
+                                                                       physicsClientId=cid)]
+            q_now = pbh.joint_values()
             q_meas[i] = q_now
             q_tgt[i] = tgt
             if record or groups:
-                last_raw = p.getContactPoints(bodyA=obj_id, bodyB=body, physicsClientId=cid)
+                last_raw = pbh.contact_points(obj_id)
                 if record and last_raw:
-                    rows.extend(_contact_rows(last_raw))
-                    row_step.extend([i] * len(last_raw))
-                    row_link.extend([c[4] for c in last_raw])
-        wall = _time.perf_counter() - start
-        cpu = _time.process_time() - cpu_start
-        if support is not None:
-            p.removeConstraint(support, physicsClientId=cid)
+                    rows[0].extend(contact_rows([c for _, c in last_raw]))
+                    row_step[0].extend([i] * len(last_raw))
+                    row_link[0].extend([k for k, _ in last_raw])
+            if record:
+                for k, b in enumerate(extra, start=1):
+                    raw = pbh.contact_points(b.body_id)
+                    if raw:
+                        rows[k].extend(contact_rows([c for _, c in raw]))
+                        row_step[k].extend([i] * len(raw))
+                        row_link[k].extend([li for li, _ in raw])
+                    touching_obj[k - 1, i] = bool(p.getContactPoints(
+                        bodyA=b.body_id, bodyB=obj_id, physicsClientId=cid))
+        wall = time.perf_counter() - start
+        cpu = time.process_time() - cpu_start
+        for sup in supports:
+            if sup[0] is not None:
+                p.removeConstraint(sup[0], physicsClientId=cid)
 
-        pose_w = _poses_to_matrices(poses)
         base_traj = None
         if base_rec is not None:
-            base_traj = _poses_to_matrices(base_rec) @ torch.linalg.inv(self.pb_hand._base_inertial)
+            base_traj = pos_quat_to_matrices(base_rec) @ torch.linalg.inv(pbh._base_inertial)
             inv_base = torch.linalg.inv(base_traj)
         else:
             inv_base = torch.linalg.inv(self.base_pose)
+
+        def table(k: int) -> tuple[Tensor, Tensor, Tensor]:
+            return (torch.tensor(rows[k], dtype=torch.float64).reshape(-1, 16),
+                    torch.tensor(row_step[k], dtype=torch.int64),
+                    torch.tensor(row_link[k], dtype=torch.int64))
+
+        def release(name: str) -> tuple[float | None, float | None]:
+            if name not in releases:
+                return None, None
+            t0, dur = releases[name]
+            return t0, t0 + dur
+
+        bodies = {}
+        for k, b in enumerate(extra, start=1):
+            pw = pos_quat_to_matrices(poses[k])
+            tab, st, li = table(k)
+            bodies[b.name] = BodyRecord(
+                name=b.name, pose_world=pw, pose=inv_base @ pw, contact_table=tab,
+                contact_step=st, contact_link=li,
+                joints=torch.as_tensor(joint_rec[k]) if b.joints else None, mass=b.mass,
+                release_time=release(b.name)[0], release_end=release(b.name)[1],
+                touching_object=torch.as_tensor(touching_obj[k - 1]))
+        pose_w = pos_quat_to_matrices(poses[0])
+        tab, st, li = table(0)
         result = SceneResult(
             hand_name=hand.name, times=sim_t + dt, object_pose_world=pose_w,
             object_pose=inv_base @ pose_w, q=torch.as_tensor(q_meas),
             q_target=torch.as_tensor(q_tgt), a_command=a_cmd,
-            contact_table=torch.tensor(rows, dtype=torch.float64).reshape(-1, 16),
-            contact_step=torch.tensor(row_step, dtype=torch.int64),
-            contact_link=torch.tensor(row_link, dtype=torch.int64),
+            contact_table=tab, contact_step=st, contact_link=li,
             link_names=dict(self._link_name),
             broken_away=torch.as_tensor(broken), base_pose=self.base_pose.clone(),
-            phases=phases, release_time=None if release_time is None else float(release_time),
-            release_end=release_end, object_mass=self.object_mass, friction=self.friction,
+            phases=phases, release_time=release("object")[0], release_end=release("object")[1],
+            object_mass=self.object_mass, friction=self.friction,
             time_step=dt, hand=hand, wall_time=wall, cpu_time=cpu, commanded_motion=commanded_motion,
-            base_poses=base_traj)
+            base_poses=base_traj,
+            object_joints=torch.as_tensor(joint_rec[0]) if self.object_joints else None,
+            bodies=bodies)
         result.info["gravity"] = self.gravity.clone()
         if snapshots is not None or gif is not None:
             from .media import render_gif, render_snapshots
@@ -789,65 +790,3 @@ class Scene:
             if gif is not None:
                 result.gif = render_gif(self, result, gif, fps=gif_fps, camera=camera)
         return result
-
-
-def _matrices_to_quaternions(R: Tensor) -> Tensor:
-    """(..., 3, 3) rotations -> (..., 4) unit quaternions (x, y, z, w), w >= 0 (Shepperd)."""
-    m = R
-    tr = m[..., 0, 0] + m[..., 1, 1] + m[..., 2, 2]
-    cands = torch.stack([
-        torch.stack([m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0],
-                     m[..., 1, 0] - m[..., 0, 1], 1 + tr], -1),
-        torch.stack([1 + 2 * m[..., 0, 0] - tr, m[..., 0, 1] + m[..., 1, 0],
-                     m[..., 0, 2] + m[..., 2, 0], m[..., 2, 1] - m[..., 1, 2]], -1),
-        torch.stack([m[..., 0, 1] + m[..., 1, 0], 1 + 2 * m[..., 1, 1] - tr,
-                     m[..., 1, 2] + m[..., 2, 1], m[..., 0, 2] - m[..., 2, 0]], -1),
-        torch.stack([m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1],
-                     1 + 2 * m[..., 2, 2] - tr, m[..., 1, 0] - m[..., 0, 1]], -1)], -2)
-    k = torch.stack([tr, m[..., 0, 0], m[..., 1, 1], m[..., 2, 2]], -1).argmax(-1)
-    q = torch.take_along_dim(cands, k[..., None, None].expand(*k.shape, 1, 4), -2)[..., 0, :]
-    q = q / q.norm(dim=-1, keepdim=True)
-    return torch.where(q[..., 3:] < 0, -q, q)
-
-
-def _matrix_to_pos_quat(T: Tensor) -> tuple[list[float], list[float]]:
-    return T[:3, 3].tolist(), _matrices_to_quaternions(T[:3, :3]).tolist()
-
-
-def interpolate_poses(t: Tensor, poses: Tensor, times: Tensor) -> Tensor:
-    """Interpolate (T, 4, 4) poses sampled at ``t`` onto ``times`` (N,): positions linearly,
-    rotations along the geodesic between neighbours; ends held.
-
-    Returns:
-        (N, 4, 4) poses.
-    """
-    from experiments.motion import axis_angle_to_matrix
-
-    from .analysis import rotation_vector
-
-    if t.shape[0] == 1:
-        return poses[:1].expand(times.shape[0], 4, 4).clone()
-    idx = torch.searchsorted(t, times, right=True).clamp(1, t.shape[0] - 1)
-    w = ((times - t[idx - 1]) / (t[idx] - t[idx - 1])).clamp(0.0, 1.0)
-    P0, P1 = poses[idx - 1], poses[idx]
-    rel = rotation_vector(P0[:, :3, :3].mT @ P1[:, :3, :3])
-    out = torch.eye(4, dtype=poses.dtype).repeat(times.shape[0], 1, 1)
-    out[:, :3, :3] = P0[:, :3, :3] @ axis_angle_to_matrix(w[:, None] * rel)
-    out[:, :3, 3] = P0[:, :3, 3] + w[:, None] * (P1[:, :3, 3] - P0[:, :3, 3])
-    return out
-
-
-def _poses_to_matrices(poses: np.ndarray) -> Tensor:
-    """(T, 7) positions + (x, y, z, w) quaternions -> (T, 4, 4) float64."""
-    pos = torch.as_tensor(poses[:, :3])
-    x, y, z, w = torch.as_tensor(poses[:, 3:]).unbind(-1)
-    n = (x * x + y * y + z * z + w * w).sqrt()
-    x, y, z, w = x / n, y / n, z / n, w / n
-    rot = torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w),
-        2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w),
-        2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], -1).reshape(-1, 3, 3)
-    out = torch.eye(4, dtype=torch.float64).repeat(poses.shape[0], 1, 1)
-    out[:, :3, :3] = rot
-    out[:, :3, 3] = pos
-    return out

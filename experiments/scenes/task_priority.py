@@ -16,12 +16,10 @@ Scene (Dexmart hand, hand frame: fingers along +y, palm normal -z; palm down in 
   index and middle (:func:`experiments.scenes.tasks.object_motion_trajectory`) while the ring
   and little commands stay where they are, then a final hold.
 
-The runner's :class:`~experiments.scenes.runner.Scene` carries one object, so this module
-builds the scene with it (hand and sphere), adds the rod to the same PyBullet client and
-steps the simulation with its own loop (position control of every joint to
-``coupling @ a + offset``, each coupled joint tracking its ratio times the measured angle of
-its master, the runner's default ``coupling="follow"``; two supports,
-each a fixed constraint whose force bound fades as ``(1 - s)^3``, as in the runner).
+The scene is the runner's :class:`~experiments.scenes.runner.Scene` with the sphere as its
+object and the rod as an extra body (:meth:`~experiments.scenes.runner.Scene.add_body`),
+each with its own fading support (``body_releases``); the rod's record is
+``result.as_seen_from("rod")``.
 
 Criteria (hand frame, over the rotation and final hold, relative to the start of the
 rotation): ``first_translation`` (largest displacement of the rod's centre) ``<=
@@ -52,11 +50,9 @@ Convention:
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
 import pybullet as p
 import torch
 from torch import Tensor
@@ -65,7 +61,7 @@ from hand_models.objects import Cylinder, Primitive, Sphere
 
 from ..motion import minimum_jerk
 from .analysis import detect_drop, object_displacement, rotation_vector
-from .runner import Scene, SceneResult, _poses_to_matrices, interpolate_trajectory
+from .runner import Scene
 from .tasks import (ExecutableGrasp, TaskOutcome, judge_criteria, default_rotation_axis,
                     object_motion_trajectory, plan_executable_grasp)
 
@@ -168,144 +164,6 @@ def priority_trajectory(hand, plan: ExecutableGrasp, *, first_close: Sequence[fl
             "rotation": rv, "ik_residual": mot.ik_residual}
 
 
-def _body_pose(body: int, cid: int) -> tuple[list[float], list[float]]:
-    pos, orn = p.getBasePositionAndOrientation(body, physicsClientId=cid)
-    return list(pos), list(orn)
-
-
-def _contact_row(c) -> list[float]:
-    # object = body A, hand = body B; normal on B points into the object; friction on the
-    # object is minus PyBullet's lateral friction (the runner's sign, see its docstring)
-    return [*c[5], *c[7], c[8], c[9], -c[10], *c[11], -c[12], *c[13]]
-
-
-def _simulate(scene: Scene, rod_id: int, traj: dict, max_force: float) -> dict:
-    """Step the two-object scene (module docstring); records poses, joints and contacts."""
-    hand, cid = scene.hand, scene.client
-    body, joints = scene.pb_hand.body_id, scene.pb_hand.joint_indices
-    dt = scene.time_step
-    t, a = traj["t"], traj["a"]
-    n_steps = max(int(round(float(t[-1]) / dt)), 1)
-    sim_t = torch.arange(n_steps, dtype=torch.float64) * dt
-    a_cmd = interpolate_trajectory(t, a, sim_t)
-    q_cmd = a_cmd @ hand.coupling.mT + hand.coupling_offset
-    bodies = [scene.object_id, rod_id]
-    g = float(scene.gravity.norm())
-    supports = []
-    for b, (t0, dur) in zip([rod_id, scene.object_id], traj["releases"]):
-        pos, orn = _body_pose(b, cid)
-        c = p.createConstraint(b, -1, -1, -1, p.JOINT_FIXED, [0, 0, 0], [0, 0, 0], pos,
-                               childFrameOrientation=orn, physicsClientId=cid)
-        f0 = 1e3 * max(g, 1.0) * float(p.getDynamicsInfo(b, -1, physicsClientId=cid)[0])
-        p.changeConstraint(c, maxForce=f0, physicsClientId=cid)
-        supports.append([c, f0, float(t0), float(dur)])
-    n_q = hand.n_joints
-    forces, zeros = [float(max_force)] * n_q, [0.0] * n_q
-    kp, kv = [scene.position_gain] * n_q, [scene.velocity_gain] * n_q
-    targets = q_cmd.tolist()
-    follow = scene._followers if scene.coupling_mode == "follow" else []
-    q_now = [s[0] for s in p.getJointStates(body, joints, physicsClientId=cid)]
-    poses = np.empty((2, n_steps, 7))
-    q_meas = np.empty((n_steps, n_q))
-    rows = [[], []]
-    steps = [[], []]
-    links = [[], []]
-    between = 0
-    start, cpu_start = time.perf_counter(), time.process_time()
-    for i in range(n_steps):
-        tgt = list(targets[i])
-        for j, m, _k, ratio, off_j, off_m in follow:  # rigid linkage to the measured master
-            tgt[j] = ratio * (q_now[m] - off_m) + off_j
-        p.setJointMotorControlArray(body, joints, p.POSITION_CONTROL, targetPositions=tgt,
-                                    targetVelocities=zeros, forces=forces, positionGains=kp,
-                                    velocityGains=kv, physicsClientId=cid)
-        tc = i * dt
-        for sup in supports:
-            c, f0, t0, dur = sup
-            if c is None or tc < t0:
-                continue
-            frac = 0.0 if dur == 0 else max(0.0, 1.0 - (tc - t0) / dur)
-            if frac <= 0.0:
-                p.removeConstraint(c, physicsClientId=cid)
-                sup[0] = None
-            else:
-                p.changeConstraint(c, maxForce=f0 * frac ** 3, physicsClientId=cid)
-        p.stepSimulation(physicsClientId=cid)
-        for k, b in enumerate(bodies):
-            pos, orn = _body_pose(b, cid)
-            poses[k, i, :3], poses[k, i, 3:] = pos, orn
-            raw = p.getContactPoints(bodyA=b, bodyB=body, physicsClientId=cid)
-            rows[k].extend(_contact_row(c) for c in raw)
-            steps[k].extend([i] * len(raw))
-            links[k].extend(c[4] for c in raw)
-        between += len(p.getContactPoints(bodyA=bodies[0], bodyB=bodies[1],
-                                          physicsClientId=cid)) > 0
-        q_now = [s[0] for s in p.getJointStates(body, joints, physicsClientId=cid)]
-        q_meas[i] = q_now
-    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
-    for sup in supports:
-        if sup[0] is not None:
-            p.removeConstraint(sup[0], physicsClientId=cid)
-    return {"wall_time": wall, "cpu_time": cpu, "times": sim_t + dt, "a_cmd": a_cmd,
-            "q_cmd": q_cmd, "q": torch.as_tensor(q_meas),
-            "poses": [_poses_to_matrices(poses[k]) for k in range(2)],
-            "contacts": [(torch.tensor(rows[k], dtype=torch.float64).reshape(-1, 16),
-                          torch.tensor(steps[k], dtype=torch.int64),
-                          torch.tensor(links[k], dtype=torch.int64)) for k in range(2)],
-            "steps_objects_touching": int(between)}
-
-
-def _result(scene: Scene, sim: dict, k: int, traj: dict, mass: float, friction: float,
-            commanded: dict | None) -> SceneResult:
-    pose_w = sim["poses"][k]
-    table, step, link = sim["contacts"][k]
-    rel = traj["releases"][1 - k]
-    res = SceneResult(
-        hand_name=scene.hand.name, times=sim["times"], object_pose_world=pose_w,
-        object_pose=torch.linalg.inv(scene.base_pose) @ pose_w, q=sim["q"],
-        q_target=sim["q_cmd"], a_command=sim["a_cmd"], contact_table=table,
-        contact_step=step, contact_link=link,
-        link_names={i: n for n, i in scene.pb_hand.link_indices.items()},
-        broken_away=torch.zeros(sim["q"].shape[0], scene.hand.n_actuators, dtype=torch.bool),
-        base_pose=scene.base_pose.clone(), phases=dict(traj["phases"]),
-        release_time=rel[0], release_end=rel[0] + rel[1], object_mass=mass, friction=friction,
-        time_step=scene.time_step, hand=scene.hand, commanded_motion=commanded,
-        wall_time=sim["wall_time"], cpu_time=sim["cpu_time"])
-    res.info["gravity"] = scene.gravity.clone()
-    return res
-
-
-def _render(scene: Scene, rod_id: int, results: list[SceneResult], steps: Sequence[int],
-            camera: dict | None) -> list[np.ndarray]:
-    from hand_models.pybullet_io import render_png
-
-    mid = 0.5 * (results[0].object_pose_world[0, :3, 3] + results[1].object_pose_world[0, :3, 3])
-    cam = {"target": mid.tolist(), "distance": 0.22, "yaw": 60.0, "pitch": 25.0,
-           "width": 480, "height": 360}
-    cam.update(camera or {})
-    state = p.saveState(physicsClientId=scene.client)
-    images = []
-    try:
-        for i in steps:
-            scene.set_state(results[0].q[i], results[0].object_pose_world[i])
-            T = results[1].object_pose_world[i]
-            x, y, z, w = _wxyz_to_xyzw(T[:3, :3])
-            p.resetBasePositionAndOrientation(rod_id, T[:3, 3].tolist(), [x, y, z, w],
-                                              physicsClientId=scene.client)
-            images.append(render_png(scene.client, None, **cam)[0])
-    finally:
-        p.restoreState(stateId=state, physicsClientId=scene.client)
-        p.removeState(state, physicsClientId=scene.client)
-    return images
-
-
-def _wxyz_to_xyzw(R: Tensor) -> list[float]:
-    from hand_models.objects import _quaternion_wxyz
-
-    w, x, y, z = _quaternion_wxyz(R.to(torch.float64)).tolist()
-    return [x, y, z, w]
-
-
 def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None = None,
                   gif: str | Path | None = None, sphere: Primitive | None = None,
                   rod: Primitive | None = None, plan: ExecutableGrasp | None = None,
@@ -380,42 +238,21 @@ def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None
                                                                              dtype=torch.float64),
                                t_move=t_move, t_hold=t_hold)
     with make_scene(plan.grasp.object) as scene:
-        rod_w = rod.with_pose(scene.base_pose @ rod.pose)
-        rod_id = rod_w.to_pybullet(scene.client, mass=rod_mass, friction=friction,
-                                   rgba=(0.2, 0.4, 0.8, 1.0))
-        q0 = hand.joints_from_actuators(traj["a"][0])
-        depth, link, _ = scene.penetration(q0)
+        rod_id = scene.add_body(rod, name="rod", mass=rod_mass, friction=friction)
         p.performCollisionDetection(physicsClientId=scene.client)
-        near = p.getClosestPoints(rod_id, scene.pb_hand.body_id, 0.0,
-                                  physicsClientId=scene.client)
-        gap = p.getClosestPoints(rod_id, scene.object_id, 0.002, physicsClientId=scene.client)
-        d_rod = max([0.0] + [-c[8] for c in near])
-        if max(depth, d_rod) > scene.spawn_tolerance or gap:
-            raise ValueError(f"objects overlap at the start (sphere into hand {depth * 1e3:.1f} mm,"
-                             f" rod into hand {d_rod * 1e3:.1f} mm, rod and sphere within 2 mm: "
-                             f"{bool(gap)}); move the rod")
-        sim = _simulate(scene, rod_id, traj, max_force)
+        if p.getClosestPoints(rod_id, scene.object_id, 0.002, physicsClientId=scene.client):
+            raise ValueError("objects overlap at the start (the rod and the sphere are within "
+                             "2 mm of each other); move the rod")
+        mid = 0.5 * (scene.object_world.position + (scene.base_pose @ rod.pose)[:3, 3])
+        cam = {"target": mid.tolist(), "distance": 0.22, "yaw": 60.0, "pitch": 25.0}
+        cam.update(camera or {})
         cm = {"rotation": traj["rotation"], "translation": torch.zeros(3, dtype=torch.float64),
               "window": traj["phases"]["rotate"][0:1] + traj["phases"]["final"][1:]}
-        result = _result(scene, sim, 0, traj, object_mass, friction, cm)
-        first = _result(scene, sim, 1, traj, rod_mass, friction, None)
-        if snapshots is not None or gif is not None:
-            from hand_models.pybullet_io import write_png
-
-            from .media import save_gif
-
-            if snapshots is not None:
-                out = Path(snapshots)
-                out.mkdir(parents=True, exist_ok=True)
-                items = sorted(traj["phases"].items(), key=lambda kv: kv[1][0])
-                labels = [f"{k:02d}_{n}" for k, (n, _) in enumerate(items)] + ["end"]
-                st = [result.step_at(v[0]) for _, v in items] + [result.n_steps - 1]
-                for lab, img in zip(labels, _render(scene, rod_id, [result, first], st, camera)):
-                    result.snapshots[lab] = write_png(out / f"{lab}.png", img)
-            if gif is not None:
-                st = np.unique(np.linspace(0, result.n_steps - 1, 60).round().astype(int))
-                result.gif = save_gif(_render(scene, rod_id, [result, first], st.tolist(),
-                                              camera), gif, fps=10.0)
+        (rel1, dur1), (rel2, dur2) = traj["releases"]
+        result = scene.run(traj["t"], a=traj["a"], phases=traj["phases"], release_time=rel2,
+                           release_duration=dur2, body_releases={"rod": (rel1, dur1)},
+                           commanded_motion=cm, snapshots=snapshots, gif=gif, camera=cam)
+    first = result.as_seen_from("rod")
     r0 = traj["phases"]["rotate"][0]
     i0, i1 = result.step_at(r0), result.n_steps - 1
     disp1 = object_displacement(first, i0, i1)
@@ -439,5 +276,5 @@ def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None
                   "second_rotation_ratio": (">=", float(min_rotation_ratio)),
                   "held": ("==", True)}
     result.info.update(first=first, plan=plan, trajectory=traj,
-                       steps_objects_touching=sim["steps_objects_touching"])
+                       steps_objects_touching=int(result.bodies["rod"].touching_object.sum()))
     return TaskOutcome("priority", result, criteria, thresholds, judge_criteria(criteria, thresholds))

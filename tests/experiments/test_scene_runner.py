@@ -140,35 +140,37 @@ def test_grasp_matrix_and_jacobian_from_pybullet_contacts(held, dexmart):
     kin_pts = torch.stack(kin_pts)
     torch.testing.assert_close(kin_pts, m.points, atol=1e-5, rtol=0)
     torch.testing.assert_close(grasp_matrix(kin_pts, center), G_sim, atol=1e-5, rtol=0)
-    # hand Jacobian vs PyBullet's (fixed base: columns = movable joints in PyBullet order)
+    # hand Jacobian vs PyBullet's, per part of the split hand (fixed base: each finger is its
+    # own multibody, columns = its movable joints in PyBullet order; the other fingers'
+    # columns of ours must vanish)
+    pbh = scene.pb_hand
+    assert pbh.split and len(pbh.body_ids) == 6
     J = hand_jacobian(dexmart, result.q[last], m.links, kin_pts)  # (9, Q)
     R_wh = result.base_pose[:3, :3]
     q_list = result.q[last].tolist()
-    order = scene.pb_hand.joint_indices
-    pb_movable = [i for i in range(p.getNumJoints(scene.pb_hand.body_id, physicsClientId=scene.client))
-                  if p.getJointInfo(scene.pb_hand.body_id, i, physicsClientId=scene.client)[2]
-                  != p.JOINT_FIXED]
-    q_pb = [0.0] * len(pb_movable)
-    for j, idx in enumerate(order):
-        q_pb[pb_movable.index(idx)] = q_list[j]
-    for ci, (link, pt_w) in enumerate(zip(m.links, result.contacts_at(last).points.new_tensor(
-            (m.points @ R_wh.mT + result.base_pose[:3, 3]).tolist()))):
-        li = scene.pb_hand.link_indices[link]
-        st = p.getLinkState(scene.pb_hand.body_id, li, computeForwardKinematics=True,
-                            physicsClientId=scene.client)
+    pts_w = m.points @ R_wh.mT + result.base_pose[:3, 3]
+    for ci, (link, pt_w) in enumerate(zip(m.links, pts_w)):
+        body, li = pbh.link_refs[link]
+        movable = [i for i in range(p.getNumJoints(body, physicsClientId=scene.client))
+                   if p.getJointInfo(body, i, physicsClientId=scene.client)[2] != p.JOINT_FIXED]
+        cols = {j: movable.index(idx) for j, (b, idx) in enumerate(pbh.joint_refs) if b == body}
+        q_pb = [0.0] * len(movable)
+        for j, k in cols.items():
+            q_pb[k] = q_list[j]
+        st = p.getLinkState(body, li, computeForwardKinematics=True, physicsClientId=scene.client)
         # calculateJacobian's point is relative to the URDF link frame (st[4], st[5]) here;
         # its docs say the centre of mass, which gives a wrong column for the joint the link
         # origin lies on (checked)
         org = torch.tensor(st[4], dtype=torch.float64)
         R_l = torch.tensor(p.getMatrixFromQuaternion(st[5]), dtype=torch.float64).reshape(3, 3)
         local = (R_l.mT @ (pt_w - org)).tolist()
-        lin, _ = p.calculateJacobian(scene.pb_hand.body_id, li, local, q_pb, [0.0] * len(q_pb),
+        lin, _ = p.calculateJacobian(body, li, local, q_pb, [0.0] * len(q_pb),
                                      [0.0] * len(q_pb), physicsClientId=scene.client)
         lin = R_wh.mT @ torch.tensor(lin, dtype=torch.float64)
         ours = J[3 * ci:3 * ci + 3]
-        for j, idx in enumerate(order):
-            torch.testing.assert_close(ours[:, j], lin[:, pb_movable.index(idx)], atol=1e-5,
-                                       rtol=0)
+        for j in range(dexmart.n_joints):
+            expected = lin[:, cols[j]] if j in cols else torch.zeros(3, dtype=torch.float64)
+            torch.testing.assert_close(ours[:, j], expected, atol=1e-5, rtol=0)
 
 
 def test_simulated_analysis_against_kinematic_prediction(held, dexmart, tripod):
@@ -475,8 +477,17 @@ def test_joint_and_actuator_trajectories_execute_alike(dexmart, plan):
             out.append(scene.run(traj.t, release_time=traj.release_time,
                                  release_duration=traj.release_duration, **kw))
     torch.testing.assert_close(out[0].a_command, out[1].a_command, atol=1e-12, rtol=0)
-    torch.testing.assert_close(out[0].object_pose_world, out[1].object_pose_world,
+    # identical while the support holds the sphere; once it fades, the sphere settles by
+    # sliding on its contacts, which amplifies the 1e-16 round-off of the least-squares
+    # conversion exponentially (measured: 1e-9 m at the fade's end, 2.8 mm 0.1 s later),
+    # so from there both runs must only hold it and end close
+    i = out[0].step_at(traj.release_time)
+    torch.testing.assert_close(out[0].object_pose_world[:i], out[1].object_pose_world[:i],
                                atol=1e-9, rtol=0)
+    for r in out:
+        assert not r.summary()["drop_dropped"]
+    end = (out[0].object_pose_world[-1, :3, 3] - out[1].object_pose_world[-1, :3, 3]).norm()
+    assert float(end) < 0.005
     # coupled joints follow their master: DIP = 2/3 PIP of the measured angles, one step late
     r = out[0]
     pip, dip = dexmart.joint_names.index("index_pip"), dexmart.joint_names.index("index_dip")

@@ -117,7 +117,7 @@ def test_bad_inputs_raise(outcome, dexmart):
         priority_task(dexmart, plan=plan, angle=0.0)
     with pytest.raises(ValueError, match="min_rotation_ratio"):
         priority_task(dexmart, plan=plan, min_rotation_ratio=1.5)
-    with pytest.raises(ValueError, match="overlap"):  # the rod inside the palm
+    with pytest.raises(ValueError, match="body .rod. spawned in collision"):  # inside the palm
         priority_task(dexmart, plan=plan, rod=default_rod(center=(0.019, 0.075, 0.0)))
     with pytest.raises(ValueError, match=r"`first_close` expected shape \(3,\)"):
         priority_trajectory(dexmart, plan, first_close=(1.0, 1.0))

@@ -30,12 +30,13 @@ def _random_a(hand, generator):
     return hand.actuator_lower + u * (hand.actuator_upper - hand.actuator_lower)
 
 
+@pytest.mark.parametrize("split", [False, True])
 @pytest.mark.parametrize("name", HANDS)
-def test_link_poses_match_our_fk(client, name, generator):
+def test_link_poses_match_our_fk(client, name, split, generator):
     hand = load_hand(name)
     base_pos = (0.1, -0.2, 0.3)
     base_orn = (0.1, 0.2, 0.3, 0.9)
-    pb = PyBulletHand(hand, client, base_pos, base_orn)
+    pb = PyBulletHand(hand, client, base_pos, base_orn, split=split)
     try:
         base = pb.base_pose()
         norm = math.sqrt(sum(c * c for c in base_orn))
@@ -72,10 +73,11 @@ def test_every_link_is_light(client, name):
         pb.remove()
 
 
+@pytest.mark.parametrize("split", [False, True])
 @pytest.mark.parametrize("name", HANDS)
-def test_position_control_makes_coupled_joints_follow(client, name, generator):
+def test_position_control_makes_coupled_joints_follow(client, name, split, generator):
     hand = load_hand(name)
-    pb = PyBulletHand(hand, client)
+    pb = PyBulletHand(hand, client, split=split)
     try:
         a = _random_a(hand, generator)
         target = pb.set_actuators(a)
