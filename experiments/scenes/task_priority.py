@@ -25,32 +25,46 @@ Criteria (hand frame, over the rotation and final hold, relative to the start of
 rotation): ``first_translation`` (largest displacement of the rod's centre) ``<=
 tolerance_translation`` (5 mm), ``first_rotation`` (largest rotation angle of the rod)
 ``<= tolerance_rotation`` (5 deg), ``second_rotation`` (the sphere's achieved rotation
-projected on the commanded axis, at the end) ``>= 0.5`` commanded angle, and ``held``
-(neither object dropped from the start of the hold: each within 3 cm of its place).
+projected on the commanded axis, at the end) ``>= 0.5`` commanded angle, ``held``
+(neither object dropped from the start of the hold: each within 3 cm of its place) and
+``groups_separate`` (from the rotation on, the sphere touches only thumb, index and middle,
+the rod only ring, little and the palm, and the two objects do not touch).
 Reported besides: the sphere's rotation direction error (angle between the achieved and the
 commanded rotation vectors), its translation, the rod's contact links, the IK residual.
 
-Measured (Dexmart, defaults: 25 mm sphere 50 g, rod 10 mm x 36 mm 10 g, friction 1, 0.3 N m,
-the hand as one multibody, 50 solver iterations, planning seed 4): commanded 0.3 / 0.4 /
-0.5 rad, the rod moves 0.7 mm and turns 3.6 deg, the sphere turns 1.31 / 1.13 / 0.88 of the
-commanded angle (direction errors 0.95 / 0.62 / 0.76 rad), both held: success.
+Planning: the first executable tripod (seeds ``seed .. seed + 15``) whose commanded
+rotation the fingertip IK can follow within ``max_ik_residual`` (2 mm): about the default
+rolling axis some tripods leave 12-18 mm of residual, and their sphere then turned the wrong
+way in every variant tried.
 
-The first group's part is robust: over every variant below the rod stays within 0.6-1.7 mm
-and 2.3-6.3 deg (one exception: motors bounded at 0.2 N m, 11-13 mm). The second group's
-rotation is **not**: a three-point grasp of a sphere under position control leaves the
-sphere's motion to the slips and rolls of the contacts, and the outcome changes with
-details that do not change the dynamics. With the hand split into one multibody per finger
-(the runner's default for a welded base, the same equations in another constraint order)
-the sphere slowly slides out of the tripod after its support fades and drops about 1 s
-later, even with no rotation commanded, and even with the rod 30 cm away (without the rod
-body it holds); with 100 or 200 solver iterations the sphere is held but turns -0.94 to
-0.30 of the commanded angle; other rotation axes (the palm normal, the hand's -x, both
-kinematically feasible: 0.1-1 mm fingertip IK residual against 5-9 mm about the default
-rolling axis) turn it -6.7 to +6.4 times the commanded angle; 3 mm of torsional
-(soft-finger) friction makes the planner choose another tripod that drops the rod. This task
-therefore runs the whole-hand multibody (``split_fingers=False``), where its defaults pass,
-and a robust rotation needs a grip-force or closed-loop controller, which this module does
-not have.
+Measured (Dexmart, defaults: 25 mm sphere 50 g, rod 10 mm x 36 mm 10 g, friction 1, 0.3 N m,
+split hand, friction anchors, 50 solver iterations; planning seed 5): commanded 0.2 / 0.4 /
+0.6 rad, the rod moves 0.0 mm and turns 0.0 deg, the sphere is held and turns 0.62 / 0.69 /
+0.56 of the commanded angle about the commanded axis (direction errors 0.9-1.0 rad), but it
+rolls from the index and middle fingertips onto the ring finger, so ``groups_separate`` and
+the task **fail**.
+
+The first group's part is robust: over every variant below the rod stays within 0.0-1.1 mm
+and 0.0-4.2 deg (the friction anchors matter: without them the rod creeps 0.6-1.1 mm and
+3-4 deg, and a tripod can let the sphere slide out about 1 s after its support faded). The
+second group's rotation is not: a position-controlled tripod squeezes with saturated
+motors, so the tangential motion commanded to the fingertips competes with the squeeze,
+and what the sphere does depends on the grasp and the parameters (sphere's rotation ratio /
+touching fingers during the rotation, at 0.4 rad commanded unless stated):
+
+    ====================================  =========================  =====================
+    variant                               split hand, anchors        whole hand, no anchors
+    ====================================  =========================  =====================
+    defaults (plan seed 5 / 11)           0.69, thumb + ring         -2.61, tripod
+    0.2 rad (plan seed 5 / 9)             0.62, thumb + ring         -0.27, tripod
+    0.6 rad (plan seed 5 / 11)            0.56, thumb + ring         1.57, tripod: success
+    seed 6 (plan seed 11)                 -2.44, thumb + mid + ring  -2.61, tripod
+    friction 1.2 (plan seed 5 / 11)       0.91, thumb + ring         3.86, tripod: success
+    ====================================  =========================  =====================
+
+(the whole hand with anchors behaves as the split hand: 0.17-0.78, thumb + ring). A rotation
+that follows its command and keeps the tripod needs a grip-force or closed-loop controller,
+which this module does not have.
 
 Convention:
     Hand root frame for the objects, targets, axes and criteria; world frame z up for the
@@ -174,6 +188,12 @@ def priority_trajectory(hand, plan: ExecutableGrasp, *, first_close: Sequence[fl
             "rotation": rv, "ik_residual": mot.ik_residual}
 
 
+def _fingers(hand, result, start: int) -> list[str]:
+    """The fingers (or "palm") touching a run's object from step ``start`` on."""
+    links = {result.link_names[int(k)] for k in result.contact_link[result.contact_step >= start]}
+    return sorted({hand.finger_of_link(n) or n for n in links})
+
+
 def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None = None,
                   gif: str | Path | None = None, sphere: Primitive | None = None,
                   rod: Primitive | None = None, plan: ExecutableGrasp | None = None,
@@ -184,7 +204,9 @@ def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None
                   tolerance_translation: float = 0.005,
                   tolerance_rotation: float = math.radians(5.0), min_rotation_ratio: float = 0.5,
                   seeds: Sequence[int] | None = None, n_samples: int = 256,
-                  camera: dict | None = None, split_fingers: bool = False) -> TaskOutcome:
+                  camera: dict | None = None, split_fingers: bool = True,
+                  friction_anchor: bool = True, max_ik_residual: float = 0.002
+                  ) -> TaskOutcome:
     """Run the priority task (module docstring) and judge it.
 
     Args:
@@ -202,8 +224,10 @@ def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None
         max_force: motor force bound of every joint, N m.
         tolerance_translation, tolerance_rotation: object 1's allowed pose change (m, rad).
         min_rotation_ratio: object 2's least achieved fraction of ``angle``.
-        split_fingers: the hand as one multibody per finger (see the module docstring: the
-            rotation's outcome depends on it; default the whole hand).
+        split_fingers: the hand as one multibody per finger (the runner's default).
+        friction_anchor: the scene's friction anchors (see :class:`Scene`).
+        max_ik_residual: the planner skips tripods whose commanded rotation the fingertip IK
+            cannot follow within this distance (m; a ready ``plan`` is used as it is).
 
     Returns:
         :class:`TaskOutcome` (``result``: the run seen from object 2; ``result.info["first"]``
@@ -239,16 +263,37 @@ def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None
 
     def make_scene(o):
         return Scene(hand, o, object_mass=object_mass, friction=friction, max_force=max_force,
-                     seed=seed, split_fingers=split_fingers)
+                     seed=seed, split_fingers=split_fingers, friction_anchor=friction_anchor)
 
+    ax = None if axis is None else torch.as_tensor(axis, dtype=torch.float64)
+
+    def trajectory(pl: ExecutableGrasp) -> dict:
+        return priority_trajectory(hand, pl, first_close=first_close, angle=angle, axis=ax,
+                                   t_move=t_move, t_hold=t_hold)
+
+    rejected = []
     if plan is None:
-        plan = plan_executable_grasp(hand, sphere, "tripodal", make_scene,
-                                     seeds=range(seed, seed + 16) if seeds is None else seeds,
-                                     n_samples=n_samples)
-    traj = priority_trajectory(hand, plan, first_close=first_close, angle=angle,
-                               axis=None if axis is None else torch.as_tensor(axis,
-                                                                             dtype=torch.float64),
-                               t_move=t_move, t_hold=t_hold)
+        # the first executable tripod whose commanded rotation the fingers can reach: a
+        # rotation the fingertip IK cannot follow leaves the sphere's motion to the slips
+        # of the contacts (turns of the wrong sense were measured with 12-18 mm residuals)
+        for s in (range(seed, seed + 16) if seeds is None else seeds):
+            try:
+                cand = plan_executable_grasp(hand, sphere, "tripodal", make_scene, seeds=[s],
+                                             n_samples=n_samples)
+            except ValueError as err:
+                rejected.append((int(s), str(err)))
+                continue
+            traj = trajectory(cand)
+            worst = float(traj["ik_residual"].max())
+            if worst <= max_ik_residual:
+                plan = cand
+                break
+            rejected.append((int(s), f"rotation out of reach (IK residual {worst * 1e3:.1f} mm)"))
+        if plan is None:
+            raise ValueError(f"no executable tripod can make the commanded rotation; attempts: "
+                             f"{rejected}")
+    else:
+        traj = trajectory(plan)
     with make_scene(plan.grasp.object) as scene:
         rod_id = scene.add_body(rod, name="rod", mass=rod_mass, friction=friction)
         p.performCollisionDetection(physicsClientId=scene.client)
@@ -282,11 +327,17 @@ def priority_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None
                                                    .clamp(-1.0, 1.0))),
         "first_contacts_links": sorted({first.link_names[int(k)] for k in
                                         first.contact_link[first.contact_step >= i0]}),
+        "second_fingers": _fingers(hand, result, i0),
         "ik_residual": float(traj["ik_residual"].max())}
+    # each group keeps its own object: the sphere touched by the tripod's fingers only
+    criteria["groups_separate"] = bool(
+        set(criteria["second_fingers"]) <= set(SECOND_GROUP)
+        and set(_fingers(hand, first, i0)) <= set(FIRST_GROUP) | {"palm"}
+        and not bool(result.bodies["rod"].touching_object[i0:].any()))
     thresholds = {"first_translation": ("<=", float(tolerance_translation)),
                   "first_rotation": ("<=", float(tolerance_rotation)),
                   "second_rotation_ratio": (">=", float(min_rotation_ratio)),
-                  "held": ("==", True)}
-    result.info.update(first=first, plan=plan, trajectory=traj,
+                  "held": ("==", True), "groups_separate": ("==", True)}
+    result.info.update(first=first, plan=plan, trajectory=traj, rejected_plans=rejected,
                        steps_objects_touching=int(result.bodies["rod"].touching_object.sum()))
     return TaskOutcome("priority", result, criteria, thresholds, judge_criteria(criteria, thresholds))

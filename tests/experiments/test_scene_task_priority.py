@@ -56,17 +56,31 @@ def test_the_first_object_stays_put_while_the_second_turns(outcome):
     assert th["first_translation"] == ("<=", 0.005)
     assert th["first_rotation"] == ("<=", pytest.approx(math.radians(5.0)))
     assert th["second_rotation_ratio"] == (">=", 0.5)
+    assert th["groups_separate"] == ("==", True)
     # measured: the rod moves < 1 mm and turns < 5 deg; the sphere turns > 0.2 rad
     assert c["held"]
     assert c["first_translation"] < 0.002
     assert c["first_rotation"] < math.radians(5.0)
     assert c["second_rotation"] > 0.2
-    assert outcome.success
     assert outcome.success == all([c["first_translation"] <= 0.005,
                                    c["first_rotation"] <= math.radians(5.0),
-                                   c["second_rotation_ratio"] >= 0.5, c["held"]])
+                                   c["second_rotation_ratio"] >= 0.5, c["held"],
+                                   c["groups_separate"]])
 
 
+def test_the_first_object_stays_put_even_when_the_second_is_lost(dexmart):
+    """Priorities: whatever happens to the sphere, the ring / little group keeps the rod.
+    At friction 0.8 and 0.5 rad the sphere slips out of the tripod (module docstring's
+    sweep), yet the rod moves under a millimetre and turns under 3 degrees."""
+    out = priority_task(dexmart, seed=0, angle=0.5, friction=0.8)
+    c = out.criteria
+    assert c["first_translation"] < 0.001
+    assert c["first_rotation"] < math.radians(3.0)
+    assert not c["held"] and not out.success   # the second object's part fails here
+
+
+@pytest.mark.xfail(strict=True, reason="known defect (module docstring): while the tripod turns "
+                   "the sphere it rolls onto the ring finger, so the groups do not stay separate")
 def test_each_group_holds_its_own_object(outcome, dexmart):
     """During the rotation the rod touches only ring, little and the palm, the sphere only
     thumb, index and middle, and the two objects never touch each other."""
@@ -148,13 +162,14 @@ def test_trajectory_groups_follow_their_own_commands(outcome, dexmart):
 
 
 def test_another_tripod_still_keeps_the_rod(dexmart):
-    """With the planner's next tripod (seed 5 -> its first passing seed) the rod again stays
-    within tolerance; the verdict is the conjunction of the thresholds, whatever the sphere
-    does (measured: that tripod turns the sphere the wrong way, see the module docstring)."""
-    out = priority_task(dexmart, seed=5)
+    """With the planner's next tripod (seed 6 -> its first passing seed, 11) the rod again
+    stays within tolerance; the verdict is the conjunction of the thresholds, whatever the
+    sphere does (measured: that tripod turns the sphere the wrong way, see the module
+    docstring)."""
+    out = priority_task(dexmart, seed=6)
     c = out.criteria
-    assert out.result.info["plan"].seed >= 5
+    assert out.result.info["plan"].seed >= 6
     assert c["held"]
     assert c["first_translation"] <= 0.005 and c["first_rotation"] <= math.radians(5.0)
     assert np.isfinite(c["second_rotation"]) and np.isfinite(c["second_direction_error"])
-    assert out.success == (c["second_rotation_ratio"] >= 0.5)
+    assert out.success == (c["second_rotation_ratio"] >= 0.5 and c["groups_separate"])
