@@ -58,6 +58,7 @@ Convention:
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Sequence
 
@@ -65,12 +66,12 @@ import pybullet as p
 import torch
 from torch import Tensor
 
-from hand_models.objects import Cylinder
+from hand_models.objects import Cube, Cylinder
 
 from ..motion import minimum_jerk
 from .runner import Scene, SceneResult
-from .tasks import (ExecutableGrasp, TaskOutcome, judge_criteria, grasp_trajectory, plan_executable_grasp,
-                    pre_shape_candidates)
+from .tasks import (ExecutableGrasp, TaskOutcome, contact_ik, grasp_trajectory, judge_criteria,
+                    plan_executable_grasp)
 
 __all__ = ["carrom_task", "push_forces", "PAPER_PUSH_FORCE"]
 
@@ -108,25 +109,172 @@ def _board(client: int, top: float, center: Sequence[float], half: float, fricti
     return body
 
 
-#: Height (m) the wrist rises to carry the thumb over the striker before the push, and the
-#: distance (m) of the thumb tip's centre behind the striker's rim where the push starts.
-_HOVER, _STANDOFF = 0.025, 0.015
+#: Distance (m) of the thumb tip's centre behind the striker's rim where the push starts.
+_STANDOFF = 0.015
+#: Squeeze of the planned grasp (m), the default push duration (s), the preparation's
+#: duration (s) and the minimum-jerk profile's peak speed over its mean speed.
+_SQUEEZE, _T_PUSH, _T_PREP, _PEAK = 0.002, 0.35, 0.6, 1.875
+#: Probe depths (m) below the held striker at which its fall path is checked, the steps
+#: (fractions of each actuator's range) of the release posture's search grid, and the
+#: fractions of the opening at which it must not press the striker.
+_FALL_PROBES = (0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03)
+_GRID_STEPS = (-0.4, -0.25, -0.12, 0.0, 0.12, 0.25, 0.4)
+_PATH_CHECKS = (0.25, 0.5, 0.75)
+#: The gap (m) every finger opens at the common let-go instant, and where that instant lies
+#: on the opening's minimum-jerk profile (0..1).
+_LET_GO, _U_LET_GO = 5e-4, 0.5
+#: Planning seeds tried, and the largest tilt (deg) from horizontal of a grasping finger's
+#: contact normal (more: the finger is under the striker's face).
+_N_SEEDS, _MAX_TRAY = 16, 60.0
+#: Depth (m) below the hand's root of the slab that measures the fingers' lowest points.
+_FLOOR = 0.2
 
-def _lowest(client: int, pbh, q: Tensor) -> float:
-    """Lowest world height of the hand's collision shapes (their AABBs) at posture ``q``
-    (teleports the hand there)."""
-    pbh.set_joint_positions(q, hold=False)
-    return min(p.getAABB(pbh.body_id, i, physicsClientId=client)[0][2]
-               for i in pbh.link_indices.values())
+
+def _lowest(hand, make_scene, postures: Tensor) -> Tensor:
+    """(K,) height (hand frame z, m) of the fingers' lowest collision shape at each posture
+    ``postures`` (K, A): their closest-point distances (PyBullet) to the top of a flat slab
+    :data:`_FLOOR` below the hand's root (exact, where collision AABBs of tilted links are
+    not)."""
+    pose = torch.eye(4, dtype=torch.float64)
+    pose[2, 3] = -_FLOOR - 0.01
+    out = []
+    with make_scene(Cube((0.8, 0.8, 0.02), pose=pose)) as scene:
+        for a in postures:
+            depth = scene.finger_depths(hand.joints_from_actuators(a), hand.finger_names,
+                                        reach=_FLOOR)
+            out.append(-_FLOOR + min(-d for d, _ in depth.values()))
+    return torch.tensor(out, dtype=postures.dtype)
 
 
-def _release_path(a_grip: Tensor, a_touch: Tensor, a_pre: Tensor, s: Tensor) -> Tensor:
-    """(K, A) the opening: the squeeze eases to the touching grasp over the first half of the
-    profile ``s`` (K,), so the striker slides down between the fingertips, then the fingers
-    draw back to the release posture."""
-    first = (2 * s).clamp(max=1.0)[:, None]
-    second = (2 * s - 1).clamp(min=0.0)[:, None]
-    return a_grip + first * (a_touch - a_grip) + second * (a_pre - a_touch)
+def _finger_actuators(hand, finger: str) -> list[int]:
+    """Actuators that move ``finger``'s joints and no other finger's."""
+    coupled = hand.coupling.abs() > 0
+    own = sorted(set(torch.nonzero(coupled[hand.finger_joint_indices(finger)])[:, 1].tolist()))
+    others = [j for f in hand.finger_names if f != finger for j in hand.finger_joint_indices(f)]
+    return [k for k in own if not bool(coupled[others, k].any())]
+
+
+def _release_posture(hand, grasp, a_grip: Tensor, held: Tensor, make_scene, clearance: float
+                     ) -> tuple[Tensor, dict[str, float], dict[str, float]]:
+    """Where the fingers open to and when each lets go.
+
+    Per grasping finger, the move of its own actuators on a grid around the grip
+    (:data:`_GRID_STEPS` of each actuator's range) that leaves the most room around the
+    striker held at pose ``held`` (4, 4, hand frame) and below it, where it falls: the
+    finger's least gap to the striker (PyBullet's collision shapes) there and lowered by
+    :data:`_FALL_PROBES`, capped at ``clearance``. A candidate whose straight opening in
+    actuator space presses the striker deeper than the grip does is dropped; among equal
+    gaps the smallest move wins. Then, on that straight opening, the fraction at which the
+    finger's gap to the held striker reaches :data:`_LET_GO` (bisection).
+
+    Returns:
+        ``(a, gaps, let_go)``: the release posture (A,), each grasping finger's least gap
+        (m) and its let-go fraction.
+    """
+    dt = a_grip.dtype
+    lo, hi = hand.actuator_lower.to(dt), hand.actuator_upper.to(dt)
+    steps = torch.tensor(_GRID_STEPS, dtype=dt)
+    fingers = list(grasp.fingers)
+    own = {f: _finger_actuators(hand, f) for f in fingers}
+    n_dim = max(len(v) for v in own.values())
+    grid = torch.cartesian_prod(*[steps] * n_dim).reshape(-1, n_dim)  # (K, n_dim)
+    cands = a_grip.expand(grid.shape[0], -1).clone()
+    for ks in own.values():
+        for d, k in enumerate(ks):
+            cands[:, k] = (a_grip[k] + grid[:, d] * (hi[k] - lo[k])).clamp(lo[k], hi[k])
+    q_c = hand.joints_from_actuators(cands)
+    gaps = torch.full((len(_FALL_PROBES), cands.shape[0], len(fingers)), float(clearance),
+                      dtype=dt)
+    press = torch.zeros(cands.shape[0], len(fingers), dtype=torch.bool)
+
+    def gap_of(scene, q) -> list[float]:
+        depth = scene.finger_depths(q, fingers)
+        return [-depth[f][0] for f in fingers]
+
+    for i, dz in enumerate(_FALL_PROBES):
+        pose = held.clone()
+        pose[2, 3] -= dz
+        with make_scene(grasp.object.with_pose(pose)) as scene:
+            for k in range(cands.shape[0]):
+                gaps[i, k] = torch.tensor(gap_of(scene, q_c[k]), dtype=dt).clamp(
+                    max=float(clearance))
+            if i == 0:
+                grip = torch.tensor(gap_of(scene, hand.joints_from_actuators(a_grip)), dtype=dt)
+                for s in _PATH_CHECKS:
+                    q_s = hand.joints_from_actuators(a_grip + s * (cands - a_grip))
+                    for k in range(cands.shape[0]):
+                        press[k] |= torch.tensor(gap_of(scene, q_s[k]), dtype=dt) < grip - 5e-4
+    score = gaps.amin(0).masked_fill(press, -float("inf"))  # (K, C)
+    size = grid.abs().sum(-1)
+    a_rel = a_grip.clone()
+    best_gap = {}
+    for j, f in enumerate(fingers):
+        best = score[:, j].max()
+        ok = torch.nonzero(score[:, j] >= best - 1e-4).flatten()
+        k = int(ok[size[ok].argmin()])
+        a_rel[own[f]] = cands[k, own[f]]
+        best_gap[f] = float(best)
+    # let-go fractions: bisection of every finger's gap on its straight opening at once
+    s_lo = torch.zeros(len(fingers), dtype=dt)
+    s_hi = torch.ones(len(fingers), dtype=dt)
+    with make_scene(grasp.object.with_pose(held)) as scene:
+        for _ in range(12):
+            mid = 0.5 * (s_lo + s_hi)
+            a_mid = a_grip.clone()
+            for j, f in enumerate(fingers):
+                a_mid[own[f]] = a_grip[own[f]] + mid[j] * (a_rel[own[f]] - a_grip[own[f]])
+            g = torch.tensor(gap_of(scene, hand.joints_from_actuators(a_mid)), dtype=dt)
+            opened = g >= _LET_GO
+            s_hi = torch.where(opened, mid, s_hi)
+            s_lo = torch.where(opened, s_lo, mid)
+    let_go = {f: float(s_hi[j]) for j, f in enumerate(fingers)}
+    return a_rel, best_gap, let_go
+
+
+def _opening(hand, fingers, a_grip: Tensor, a_rel: Tensor, let_go: dict[str, float],
+             u: Tensor) -> Tensor:
+    """(K, A) the opening sampled at profile values ``u`` (K,) in [0, 1]: each finger moves
+    straight (actuator space) from the grip to the release posture, time-warped so that all
+    reach their let-go fraction at ``u = _U_LET_GO`` together."""
+    out = a_grip.expand(u.shape[0], -1).clone()
+    for f in fingers:
+        ks = _finger_actuators(hand, f)
+        s_f = let_go[f]
+        phi = torch.where(u <= _U_LET_GO, u / _U_LET_GO * s_f,
+                          s_f + (u - _U_LET_GO) / (1 - _U_LET_GO) * (1 - s_f))
+        out[:, ks] = a_grip[ks] + phi[:, None] * (a_rel[ks] - a_grip[ks])
+    return out
+
+
+def _rim_grasp(hand, disc: Cylinder, make_scene, seeds) -> ExecutableGrasp:
+    """The first executable tripod (:func:`~experiments.scenes.tasks.plan_executable_grasp`,
+    seed by seed) that holds the striker by its rim: every grasping finger's deepest
+    contact (PyBullet's collision shapes, squeezed grasp) has its normal within
+    :data:`_MAX_TRAY` of horizontal. A finger under a face carries the striker like a tray
+    and, withdrawing, drags it along.
+
+    Raises:
+        ValueError: no seed gives such a grasp (the message lists why each failed).
+    """
+    attempts = []
+    for s in seeds:
+        try:
+            plan = plan_executable_grasp(hand, disc, "tripodal", make_scene, seeds=[int(s)],
+                                         squeeze=_SQUEEZE)
+        except ValueError as err:
+            attempts.append((int(s), str(err).split("attempts: ")[-1]))
+            continue
+        grasp = plan.grasp
+        axis = grasp.object.pose[:3, 2].to(plan.a_grasp)
+        with make_scene(grasp.object) as scene:
+            depth = scene.finger_depths(hand.joints_from_actuators(plan.a_grasp), grasp.fingers)
+        tray = {f: round(math.degrees(math.asin(min(1.0, abs(float(n @ axis))))), 1)
+                for f, (_, n) in depth.items() if n is not None}
+        if max(tray.values(), default=90.0) <= _MAX_TRAY:
+            plan.attempts = attempts + list(plan.attempts)
+            return plan
+        attempts.append((int(s), f"a finger under the striker's face (normal tilts, deg: {tray})"))
+    raise ValueError(f"no rim grasp of the striker found; attempts: {attempts}")
 
 
 def _positive(x, name: str) -> float:
@@ -140,10 +288,13 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
                 gif: str | Path | None = None, striker_radius: float = 0.02,
                 striker_height: float = 0.012, striker_mass: float = 0.015,
                 target: Sequence[float] = (0.03, 0.02), board_clearance: float = 0.0015,
-                push_distance: float = 0.06, t_push: float = 0.35,
-                board_friction: float = 0.15, friction: float = 1.0, max_force: float = 0.3,
-                release_retreat: float = 0.015, t_open: float = 1.0, t_carry: float = 1.0,
-                settle: float = 0.4, t_coast: float = 0.8,
+                push_distance: float = 0.06, t_push: float | None = None,
+                push_speed: float | None = None, board_friction: float = 0.15,
+                friction: float = 1.0, spinning_friction: float = 0.002,
+                max_force: float = 0.3, release_clearance: float = 0.01, t_open: float = 0.3,
+                t_snap: float = 0.03,
+                release_lift: float = 0.025, t_lift: float = 0.3, correct_carry: bool = True,
+                t_carry: float = 1.0, settle: float = 0.4, t_coast: float = 0.8,
                 plan: ExecutableGrasp | None = None, max_release_error: float = 0.005,
                 min_speed: float = 0.1, camera: dict | None = None) -> TaskOutcome:
     """Grasp a striker, release it at ``target`` on a board and push it with the thumb
@@ -158,146 +309,189 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
         target: (2,) release position on the board relative to where the striker is grasped,
             world x, y (m).
         board_clearance: gap between the hand's lowest collision shape and the board (m).
-        release_retreat: how far the contacts draw back along their normals to release (m).
-        t_open: duration of the opening (s).
-        push_distance, t_push: the push stroke beyond the thumb tip's centre meeting the
-            striker's rim (m) and the push's duration (s).
-        board_friction, friction: lateral friction of the board and of the hand and striker
-            (PyBullet multiplies the two bodies' coefficients).
+        push_distance: the push stroke beyond the thumb tip's centre meeting the striker's
+            rim (m).
+        t_push, push_speed: the push's duration (s) or its peak commanded speed (m/s),
+            ``push_speed = 1.875 stroke / t_push`` (minimum jerk over the stroke
+            ``0.015 + push_distance``); give at most one (default ``t_push = 0.35`` s,
+            0.40 m/s).
+        board_friction, friction: lateral friction of the board and of the striker (Bullet
+            multiplies the two bodies': striker-board ``board_friction * friction``,
+            striker-hand ``friction``, the hand's links carrying 1).
+        spinning_friction: soft-finger torsional friction of the striker-hand contacts (m).
         max_force: motor force bound (see :class:`~experiments.scenes.runner.Scene`).
-        t_carry, settle, t_coast: durations of the carry, of the settle after opening and of
-            the final coast (s).
+        release_clearance: the gap (m) the release posture aims to leave between each
+            grasping finger and the striker, where it is held and all the way down.
+        t_open, t_snap: duration of the opening (s) and of its last part, the snap open
+            after the fingers let go together (s).
+        release_lift, t_lift: after the opening the wrist rises at least this much (m) over
+            ``t_lift`` (s), so no finger link stays against the striker.
+        correct_carry: correct the carry by the striker's offset in the hand at the end of a
+            first carry (a look before letting go); False carries by ``target`` blindly.
+        t_carry, settle, t_coast: durations of the carry, of the settle after the lift and
+            of the final coast (s).
         plan: a ready :class:`~experiments.scenes.tasks.ExecutableGrasp` of the striker.
         max_release_error, min_speed: the thresholds (m, m/s).
 
     Returns:
         :class:`~experiments.scenes.tasks.TaskOutcome` with the criteria of the module
         docstring; ``result.info`` holds ``"plan"``, ``"target_world"`` (2,), ``"aim"`` (2,)
-        and ``"aim_error"`` (m, the full run's settled place against the first run's),
-        ``"push_direction"`` (3,), ``"push_start"`` (2,), ``"push_stroke"``, ``"board_top"``,
+        and ``"aim_error"`` (m, the full run's settled place against the aiming run's),
+        ``"held_offset"`` (2,) (the striker's offset from the target at the end of the
+        first, uncorrected carry), ``"carry"`` (2,) (the carry run), ``"release_posture"``
+        (A,), ``"release_gaps"`` and ``"let_go"`` (per grasping finger), ``"lift"``,
+        ``"push_direction"`` (3,), ``"push_start"`` (2,), ``"push_stroke"``,
+        ``"push_speed"``, ``"t_push"``, ``"board_top"``, ``"board_mu"``,
         ``"release_height"`` (the striker's drop), ``"thumb_height"``, ``"settle_step"``,
         ``"first_push_step"``, ``"separation_step"``, ``"push_force"`` (steps, 3) and
         ``"paper_push_force"``.
 
     Raises:
-        ValueError: a non-positive size, mass, duration or distance, a negative friction,
-            a target not of shape (2,), or no executable grasp of the striker.
+        ValueError: a non-positive size, mass, duration, speed or distance, a negative
+            friction, both ``t_push`` and ``push_speed``, a target not of shape (2,), or no
+            executable grasp of the striker.
     """
     from hand_models.hand import load_hand
 
-    for name, v in [("striker_radius", striker_radius), ("striker_height", striker_height),
-                    ("striker_mass", striker_mass), ("board_clearance", board_clearance),
-                    ("push_distance", push_distance), ("t_push", t_push),
-                    ("t_carry", t_carry), ("release_retreat", release_retreat),
-                    ("t_open", t_open), ("settle", settle), ("t_coast", t_coast),
-                    ("max_force", max_force), ("max_release_error", max_release_error)]:
+    if t_push is not None and push_speed is not None:
+        raise ValueError("give `t_push` or `push_speed`, not both")
+    named = [("striker_radius", striker_radius), ("striker_height", striker_height),
+             ("striker_mass", striker_mass), ("board_clearance", board_clearance),
+             ("push_distance", push_distance), ("t_carry", t_carry),
+             ("release_clearance", release_clearance), ("t_open", t_open), ("t_snap", t_snap),
+             ("release_lift", release_lift), ("t_lift", t_lift), ("settle", settle),
+             ("t_coast", t_coast), ("max_force", max_force),
+             ("max_release_error", max_release_error)]
+    named += [(n, v) for n, v in (("t_push", t_push), ("push_speed", push_speed))
+              if v is not None]
+    for name, v in named:
         _positive(v, name)
-    for name, v in [("board_friction", board_friction),
-                    ("friction", friction), ("min_speed", min_speed)]:
+    for name, v in [("board_friction", board_friction), ("friction", friction),
+                    ("spinning_friction", spinning_friction), ("min_speed", min_speed)]:
         if not float(v) >= 0:
             raise ValueError(f"`{name}` must be >= 0, got {v!r}")
     tgt = torch.as_tensor(target, dtype=torch.float64)
     if tgt.shape != (2,) or not bool(torch.isfinite(tgt).all()):
         raise ValueError(f"`target` expected a finite shape (2,), got {tuple(tgt.shape)}")
+    if not float(t_snap) < float(t_open):
+        raise ValueError(f"`t_snap` ({t_snap}) must be shorter than `t_open` ({t_open})")
+    stroke = _STANDOFF + float(push_distance)
+    t_push = _PEAK * stroke / float(push_speed) if push_speed is not None else \
+        float(_T_PUSH if t_push is None else t_push)
     if isinstance(hand, (str, Path)):
         hand = load_hand(hand)
     disc = Cylinder(float(striker_radius), float(striker_height))
 
     def make_scene(o):
         return Scene(hand, o, object_mass=float(striker_mass), friction=float(friction),
-                     max_force=float(max_force), movable_base=True, seed=int(seed))
+                     spinning_friction=float(spinning_friction), max_force=float(max_force),
+                     movable_base=True, seed=int(seed))
 
     if plan is None:
-        plan = plan_executable_grasp(hand, disc, "tripodal", make_scene,
-                                     seeds=range(int(seed), int(seed) + 8))
+        plan = _rim_grasp(hand, disc, make_scene, range(int(seed), int(seed) + _N_SEEDS))
     grasp = plan.grasp
     base = grasp_trajectory(hand, grasp, pre_shape=plan.pre_shape, a_grasp=plan.a_grasp,
                             t_hold=0.3)
     dt = base.t.dtype
     a_grip = base.a[-1]
-    # release: the contacts drawn back `release_retreat` along their normals (fingertip IK)
-    a_pre = pre_shape_candidates(hand, grasp, retreats=(float(release_retreat),),
-                                 fractions=())[0].to(dt)
-    # the fingers opposing the thumb open fully for the push; the thumb keeps its pre-shape
-    a_open = hand.clamp_actuators(torch.zeros(hand.n_actuators, dtype=dt))
-    a_push = a_pre.clone()
-    for k, name in enumerate(hand.actuator_names):
-        if not name.startswith(grasp.fingers[0]):
-            a_push[k] = a_open[k]
-    n_c, n_o, n_p, n_s = 21, 11, 31, 21
+    n_c, n_e, n_k, n_l, n_p, n_s = 21, 11, 6, 11, 21, 21
+    n_o = n_e + n_k - 1
+    half = (n_p - 1) // 2
+
+    def profile(n):
+        return minimum_jerk(torch.linspace(0.0, 1.0, n, dtype=dt)[1:])
+
+    def span(t_a, t_b, n):
+        return t_a + torch.linspace(0.0, 1.0, n, dtype=dt)[1:] * (t_b - t_a)
+
+    s_c, s_l, s_s, s_p = profile(n_c), profile(n_l), profile(n_s), profile(half + 1)
+    # the opening's profile: ease to the common let-go, then snap open
+    u_o = torch.cat([_U_LET_GO * profile(n_e), _U_LET_GO + (1 - _U_LET_GO) * profile(n_k)])
     t0 = base.duration
-    s_c = minimum_jerk(torch.linspace(0.0, 1.0, n_c, dtype=dt)[1:])
-    s_o = minimum_jerk(torch.linspace(0.0, 1.0, n_o, dtype=dt)[1:])
-    s_3 = minimum_jerk(torch.linspace(0.0, 1.0, (n_p - 1) // 3 + 1, dtype=dt)[1:])
-    s_s = minimum_jerk(torch.linspace(0.0, 1.0, n_s, dtype=dt)[1:])
-    t_open, t_prep = float(t_open), 0.9
-    t_carry_end = t0 + t_carry
-    t_open_end = t_carry_end + t_open
-    t_settle_end = t_open_end + settle
-    t_prep_end = t_settle_end + t_prep
+    t_carry_end = t0 + float(t_carry)
+    t_open_end = t_carry_end + float(t_open)
+    t_lift_end = t_open_end + float(t_lift)
+    t_settle_end = t_lift_end + float(settle)
+    t_prep_end = t_settle_end + _T_PREP
     t_push_end = t_prep_end + t_push
-    end = t_push_end + t_coast
-    times = [base.t,
-             t0 + torch.linspace(0.0, 1.0, n_c, dtype=dt)[1:] * t_carry,
-             t_carry_end + torch.linspace(0.0, 1.0, n_o, dtype=dt)[1:] * t_open,
-             torch.tensor([t_settle_end], dtype=dt),
-             t_settle_end + torch.linspace(0.0, 1.0, n_p, dtype=dt)[1:] * t_prep,
-             t_prep_end + torch.linspace(0.0, 1.0, n_s, dtype=dt)[1:] * t_push,
-             torch.tensor([end], dtype=dt)]
-    acts = [base.a, a_grip.expand(n_c - 1, -1),
-            _release_path(a_grip, grasp.a.to(dt), a_pre, s_o), a_pre[None],
-            a_pre + s_3[:, None] * (a_push - a_pre), a_push.expand(2 * len(s_3), -1),
-            a_push.expand(n_s - 1, -1), a_push[None]]
-    t = torch.cat(times)
-    base_dt = 1.0 / 240.0
-    a = torch.cat(acts)
+    end = t_push_end + float(t_coast)
+    t_let_go = t_open_end - float(t_snap)
+    t = torch.cat([base.t, span(t0, t_carry_end, n_c), span(t_carry_end, t_let_go, n_e),
+                   span(t_let_go, t_open_end, n_k),
+                   span(t_open_end, t_lift_end, n_l), torch.tensor([t_settle_end], dtype=dt),
+                   span(t_settle_end, t_prep_end, n_p), span(t_prep_end, t_push_end, n_s),
+                   torch.tensor([end], dtype=dt)])
     phases = dict(base.phases)
     phases.update({"carry": (t0, t_carry_end), "place": (t_carry_end, t_settle_end),
                    "prepare": (t_settle_end, t_prep_end), "push": (t_prep_end, t_push_end),
                    "coast": (t_push_end, end)})
+    # the push line: the rim's horizontal inward normal at the thumb's contact (hand frame);
+    # the push posture: the thumb's contact drawn back `_STANDOFF` along it (the pad faces
+    # the rim), the other fingers open out of its way
+    pose0 = grasp.object.pose.to(dt)
+    radial = pose0[:3, 3] - grasp.points.to(dt)
+    radial = radial - (radial @ pose0[:3, 2])[:, None] * pose0[:3, 2]
+    radial = radial / radial.norm(dim=-1, keepdim=True)
+    a_push = hand.clamp_actuators(torch.zeros(hand.n_actuators, dtype=dt))
+    thumb = _finger_actuators(hand, grasp.fingers[0])
+    a_back, _ = contact_ik(hand, grasp, grasp.points.to(dt) - _STANDOFF * radial, grasp.q)
+    a_push[thumb] = a_back.to(dt)[thumb]
+    base_dt = 1.0 / 240.0
 
-    def simulate(aim: Tensor | None, duration: float | None, images: bool):
-        """One run; the push aims the thumb at ``aim`` (2,) (None: at the target)."""
+    def heights(a_pre: Tensor, a_rel: Tensor) -> Tensor:
+        """(3,) the fingers' lowest height (hand frame) over the grip and the opening
+        ``a_rel``, in the push posture, and over the fingers' extension for the push."""
+        sweep = a_pre + s_p[:, None] * (a_push - a_pre)
+        z = _lowest(hand, make_scene, torch.cat([a_grip[None], a_rel, a_push[None], sweep]))
+        k = 1 + a_rel.shape[0]
+        return torch.stack([z[:k].min(), z[k], z[k + 1:].min()])
+
+    def simulate(carry_xy: Tensor, a_pre: Tensor, a_rel: Tensor, lows: Tensor,
+                 aim: Tensor | None, duration: float, images: bool):
+        """One run: carry by ``carry_xy``, open along ``a_rel`` (n_o - 1, A) to ``a_pre``,
+        lift, settle, push the thumb at ``aim`` (2,) (None: at the target)."""
+        a = torch.cat([base.a, a_grip.expand(n_c - 1, -1), a_rel, a_pre.expand(n_l, -1),
+                       a_pre + s_p[:, None] * (a_push - a_pre), a_push.expand(half, -1),
+                       a_push.expand(n_s, -1)])
         with make_scene(grasp.object) as scene:
             B0 = scene.base_pose
             c0 = (B0 @ grasp.object.pose)[:3, 3]
             target_world = c0[:2] + tgt
-            # the board lies just below the hand's lowest collision shape over the run's
-            # postures: the fingertips reach below the striker's rim, so it falls the rest
-            cid, pbh = scene.client, scene.pb_hand
-            low = min(_lowest(cid, pbh, hand.joints_from_actuators(x))
-                      for x in (a_grip, a_pre))
-            low_push = _lowest(cid, pbh, hand.joints_from_actuators(a_push))
+            # the board lies just below the fingers' lowest point over the grip and the
+            # opening: they curl below the striker's rim, so it drops the rest
+            z0 = float(B0[2, 3])
+            low = z0 + float(lows[0])
+            low_push = z0 + float(lows[1])
             top = min(low, low_push) - float(board_clearance)
-            carry = torch.cat([tgt, tgt.new_zeros(1)])
+            # the fingers extend for the push while the wrist moves across: lift enough
+            # that their sweep clears the striker's top by `board_clearance`
+            lift = max(float(release_lift), top + float(striker_height) + float(
+                board_clearance) - (z0 + float(lows[2])))
+            carry = torch.cat([carry_xy, carry_xy.new_zeros(1)])
             # the thumb tip in the pushing posture, after the carry
-            pbh.set_joint_positions(hand.joints_from_actuators(a_push), hold=False)
-            tip_link = pbh.link_indices[grasp.links[0]]
-            tip = torch.tensor(p.getLinkState(pbh.body_id, tip_link, physicsClientId=cid)[4],
-                               dtype=dt) + carry
+            tip = (B0[:3, :3] @ hand.fingertip_positions(hand.joints_from_actuators(a_push))[
+                hand.fingertip_links.index(grasp.links[0])] + B0[:3, 3]) + carry
             goal = target_world if aim is None else aim
-            # prepare: up by `hover`, across until the thumb tip stands `standoff` behind
-            # the striker's rim on the push line, down; push along the thumb's normal
-            n_th = B0[:3, :3] @ grasp.normals[0].to(dt)
-            n_th = torch.cat([n_th[:2], n_th.new_zeros(1)])
-            n_th = n_th / n_th.norm()
+            # prepare: across (lifted) until the thumb tip stands `standoff` behind the
+            # striker's rim on the push line, then down; push along the thumb's normal
+            n_th = B0[:3, :3] @ radial[0]
             start = goal - (float(striker_radius) + _STANDOFF) * n_th[:2]
             shift = torch.cat([start - tip[:2], tip.new_zeros(1)])
-            up = tip.new_tensor([0.0, 0.0, _HOVER])
-            stroke = _STANDOFF + float(push_distance)
-            # and down until the pushing posture's lowest point is `board_clearance` above
-            # the board (the thumb tip, opened, is higher than the grasping fingertips)
+            up = tip.new_tensor([0.0, 0.0, lift])
+            # down until the pushing posture's lowest point is `board_clearance` above the
+            # board (the thumb tip, opened, is higher than the grasping fingertips)
             ready = carry + shift - tip.new_tensor([0.0, 0.0, low_push - (top + float(
                 board_clearance))])
-            up_end = ready + up
+            above = ready.clone()
+            above[2] = (carry + up)[2]
             off = torch.cat([torch.zeros(base.t.shape[0], 3, dtype=dt), s_c[:, None] * carry,
-                             carry.expand(n_o - 1 + 1, -1), carry + s_3[:, None] * up,
-                             carry + up + s_3[:, None] * (up_end - carry - up),
-                             up_end - s_3[:, None] * up,
+                             carry.expand(n_o - 1, -1), carry + s_l[:, None] * up,
+                             (carry + up)[None], carry + up + s_p[:, None] * (above - carry - up),
+                             above + s_p[:, None] * (ready - above),
                              ready + s_s[:, None] * stroke * n_th, (ready + stroke * n_th)[None]])
             base_poses = B0.expand(t.shape[0], 4, 4).clone()
             base_poses[:, :3, 3] += off
-            _board(cid, top, c0[:2].tolist(), 0.2, board_friction)
+            _board(scene.client, top, c0[:2].tolist(), 0.2, board_friction)
             cam = {"target": [float(target_world[0]), float(target_world[1]), top],
                    "distance": 0.35, "yaw": 200.0, "pitch": -35.0}
             cam.update(camera or {})
@@ -308,15 +502,28 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
         extras = {"target_world": target_world, "push_direction": n_th, "board_top": top,
                   "release_height": float(c0[2]) - 0.5 * float(striker_height) - top,
                   "thumb_height": float(tip[2] + ready[2] - carry[2]) - top,
-                  "push_stroke": stroke,
-                  "push_start": start}
+                  "push_stroke": stroke, "push_start": start, "lift": lift}
         return result, extras
 
-    # a first run up to the settle finds where the striker lies (the simulation is
-    # deterministic, so the full run repeats it), the full run aims the push there
-    first, _ = simulate(None, t_settle_end + 0.5 * base_dt, False)
-    aim = first.object_pose_world[first.step_at(t_settle_end), :2, 3]
-    result, extras = simulate(aim, None, True)
+    # 1. carry blindly by `target` with the grip held: where does the striker sit in the hand?
+    hold = a_grip.expand(n_o - 1, -1)
+    first, ex = simulate(tgt, a_grip, hold, heights(a_grip, hold), None,
+                         t_carry_end + 0.5 * base_dt, False)
+    i_c = first.step_at(t_carry_end)
+    held = first.object_pose[i_c]
+    held_offset = first.object_pose_world[i_c, :2, 3] - ex["target_world"]
+    carry_xy = tgt - held_offset if correct_carry else tgt
+    # 2. the opening, planned against the striker where it is held
+    a_pre, gaps, let_go = _release_posture(hand, grasp, a_grip, held, make_scene,
+                                           float(release_clearance))
+    a_rel = _opening(hand, grasp.fingers, a_grip, a_pre, let_go, u_o)
+    # 3. a run up to the settle finds where the striker lies (the simulation is
+    # deterministic, so the full run repeats it); 4. the full run aims the push there
+    lows = heights(a_pre, a_rel)
+    second, _ = simulate(carry_xy, a_pre, a_rel, lows, None, t_settle_end + 0.5 * base_dt,
+                         False)
+    aim = second.object_pose_world[second.step_at(t_settle_end), :2, 3]
+    result, extras = simulate(carry_xy, a_pre, a_rel, lows, aim, end, True)
     target_world = extras["target_world"]
     criteria, info = _measure(result, target_world, t_settle_end, t_prep_end)
     thresholds = {"release_error": ("<=", float(max_release_error)), "released": ("==", True),
@@ -324,6 +531,10 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
     result.info.update(info)
     result.info.update(extras)
     result.info.update({"plan": plan, "aim": aim, "paper_push_force": PAPER_PUSH_FORCE,
+                        "held_offset": held_offset, "carry": carry_xy,
+                        "release_posture": a_pre, "release_gaps": gaps, "let_go": let_go,
+                        "push_speed": _PEAK * stroke / t_push, "t_push": t_push,
+                        "board_mu": float(board_friction) * float(friction),
                         "aim_error": float((result.object_pose_world[info["settle_step"], :2, 3]
                                             - aim).norm())})
     return TaskOutcome("carrom", result, criteria, thresholds, judge_criteria(criteria, thresholds))
