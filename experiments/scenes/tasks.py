@@ -25,7 +25,6 @@ Convention:
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
@@ -505,84 +504,5 @@ def judge_criteria(criteria: dict, thresholds: dict) -> bool:
     return bool(ok)
 
 
-def pouring_task(hand="dexmart", *, cup: Primitive | None = None, angle: float = 0.7,
-                 axis: Sequence[float] = (1.0, 0.0, 0.0), t_move: float = 3.0,
-                 n_move: int = 61, plan: ExecutableGrasp | None = None,
-                 object_mass: float = 0.05, friction: float = 1.0, max_force: float = 0.3,
-                 seeds: Sequence[int] = range(8), min_tilt: float = math.radians(30.0),
-                 back_tolerance: float = math.radians(5.0),
-                 base_orientation: Sequence[float] = (0.0, 0.0, 0.0, 1.0),
-                 squeeze: float = 0.002, snapshots=None, gif=None) -> TaskOutcome:
-    """Pouring (paper's rotation primitive with the arm): a cup grasped by a tripod is
-    tilted by turning the wrist ``angle`` rad about the world ``axis`` through the cup
-    centre and back (there-and-back minimum-jerk profile over ``t_move``), the fingers
-    keeping their grasp.
-
-    The hand base is carried by a stiff constraint (``movable_base``), the "arm". Criteria:
-    ``peak_tilt`` (largest angle of the cup's axis from its start direction, world frame)
-    ``>= min_tilt`` (30 deg), ``final_tilt <= back_tolerance``, ``held`` (no drop and the
-    cup within 1 cm of its place in the hand throughout).
-
-    Measured on the Dexmart hand (max_force 0.5 N m, friction 1.5): peak tilt 42-48 deg for
-    40 deg commanded and the cup kept, but it pivots 16-19 deg inside the tripod during the
-    pour, so it comes back only to 8-9 deg: the ``final_tilt`` criterion fails.
-
-    Args:
-        hand: hand name or ``Hand``.  cup: the cup (default a 20 mm radius, 60 mm tall
-            cylinder, axis local z).  plan: a ready :class:`ExecutableGrasp` for it.
-
-    Returns:
-        :class:`TaskOutcome`.
-    """
-    from hand_models.hand import load_hand
-
-    from .analysis import detect_drop
-
-    if isinstance(hand, (str, Path)):
-        hand = load_hand(hand)
-    cup = Cylinder(0.02, 0.06) if cup is None else cup
-    ax = torch.as_tensor(axis, dtype=torch.float64)
-    ax = ax / ax.norm()
-
-    def make_scene(o):
-        return Scene(hand, o, object_mass=object_mass, friction=friction,
-                     max_force=max_force, movable_base=True,
-                     base_orientation=base_orientation)
-
-    if plan is None:
-        plan = plan_executable_grasp(hand, cup, "tripodal", make_scene, seeds=seeds,
-                                     squeeze=squeeze)
-    base = grasp_trajectory(hand, plan.grasp, pre_shape=plan.pre_shape, a_grasp=plan.a_grasp,
-                            t_hold=0.3)
-    dt = base.t.dtype
-    t0 = base.duration
-    s = torch.linspace(0.0, 1.0, n_move, dtype=dt)[1:]
-    t_m = t0 + s * t_move
-    end = t0 + t_move + 0.5
-    t = torch.cat([base.t, t_m, torch.tensor([end], dtype=dt)])
-    a = torch.cat([base.a, base.a[-1:].expand(n_move, -1)])
-    with make_scene(plan.grasp.object) as scene:
-        B0 = scene.base_pose
-        c = (B0 @ plan.grasp.object.pose)[:3, 3]
-        theta = angle * there_and_back(s)
-        R = axis_angle_to_matrix(theta[:, None] * ax)
-        moving = torch.eye(4, dtype=dt).repeat(n_move - 1, 1, 1)
-        moving[:, :3, :3] = R @ B0[:3, :3]
-        moving[:, :3, 3] = c + (B0[:3, 3] - c) @ R.mT
-        base_poses = torch.cat([B0.expand(base.t.shape[0], 4, 4), moving, B0[None]])
-        phases = dict(base.phases)
-        phases["pour"] = (t0, t0 + t_move)
-        result = scene.run(t, a=a, phases=phases, release_time=base.release_time,
-                           release_duration=base.release_duration, base_poses=base_poses,
-                           snapshots=snapshots, gif=gif)
-    i0 = result.step_at(t0)
-    z0 = result.object_pose_world[i0, :3, 2]
-    cosang = (result.object_pose_world[i0:, :3, 2] @ z0).clamp(-1.0, 1.0)
-    tilt = torch.acos(cosang)
-    drop = detect_drop(result, i0, distance=0.01)
-    criteria = {"peak_tilt": float(tilt.max()), "final_tilt": float(tilt[-1]),
-                "held": not drop["dropped"], "commanded_angle": float(angle)}
-    thresholds = {"peak_tilt": (">=", min_tilt), "final_tilt": ("<=", back_tolerance),
-                  "held": ("==", True)}
-    result.info["plan"] = plan
-    return TaskOutcome("pouring", result, criteria, thresholds, judge_criteria(criteria, thresholds))
+# the pouring task lives in its own module (it imports this one)
+from .task_pour import pouring_task  # noqa: E402,F401

@@ -1,5 +1,5 @@
-"""The paper's tasks as scenes (issue 6, item 2): the carried wrist (movable base) and
-pouring."""
+"""The paper's tasks as scenes (issue 6, item 2): the carried wrist (movable base); the
+pouring task is tested in test_scene_task_pour.py."""
 
 from __future__ import annotations
 
@@ -11,7 +11,6 @@ import torch
 from experiments.motion import axis_angle_to_matrix
 from experiments.scenes.analysis import rotation_vector
 from experiments.scenes.runner import Scene, interpolate_poses
-from experiments.scenes.tasks import pouring_task
 from hand_models.hand import load_hand
 from hand_models.objects import Sphere
 
@@ -60,14 +59,3 @@ def test_movable_base_follows_commanded_poses(dexmart):
         with pytest.raises(ValueError, match="movable_base=True"):
             scene.run(t, q.expand(3, -1), base_poses=torch.stack([B0, B1, B1]))
 
-
-def test_pouring_tilts_the_cup_and_keeps_it(dexmart):
-    out = pouring_task(dexmart, max_force=0.5, friction=1.5)
-    c = out.criteria
-    assert c["held"]
-    assert c["peak_tilt"] >= math.radians(30.0)
-    # the outcome's verdict is the conjunction of its thresholds
-    ok = (c["peak_tilt"] >= math.radians(30.0)) and (c["final_tilt"] <= math.radians(5.0)) \
-        and c["held"]
-    assert out.success == ok
-    assert set(out.result.phases) >= {"close", "release", "hold", "pour"}
