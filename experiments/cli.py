@@ -218,7 +218,7 @@ def run_figures(model_paths: dict[str, Path], demos_paths: dict[str, Path], out:
 
 
 #: The paper's task scenes: name -> (module in experiments.scenes, function).
-PAPER_TASKS = {"pour": ("tasks", "pouring_task"), "jar": ("task_jar", "jar_task"),
+PAPER_TASKS = {"pour": ("task_pour", "pouring_task"), "jar": ("task_jar", "jar_task"),
                "latch": ("task_latch", "latch_task"),
                "priority": ("task_priority", "priority_task"),
                "carrom": ("task_carrom", "carrom_task")}

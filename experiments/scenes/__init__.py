@@ -16,6 +16,7 @@ from .runner import Scene, interpolate_trajectory
 from .task_carrom import carrom_task
 from .task_jar import jar_task
 from .task_latch import latch_task
+from .task_pour import axis_deviation, pour_base_poses
 from .task_priority import priority_task
 from .tasks import (ExecutableGrasp, SceneTrajectory, TaskOutcome, grasp_trajectory,
                     judge_criteria, make_object, object_motion_trajectory,
@@ -28,4 +29,4 @@ __all__ = ["Scene", "SceneResult", "StepContacts", "BodyRecord", "CONTACT_COLUMN
            "ExecutableGrasp", "SceneTrajectory", "grasp_trajectory", "make_object",
            "object_motion_trajectory", "plan_executable_grasp", "run_grasp_scene",
            "run_adapted_scene", "TaskOutcome", "judge_criteria", "pouring_task", "jar_task", "latch_task",
-           "priority_task", "carrom_task"]
+           "priority_task", "carrom_task", "axis_deviation", "pour_base_poses"]
