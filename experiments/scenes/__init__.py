@@ -12,7 +12,7 @@ from .analysis import (GraspEvaluation, compare_grasps, detect_drop, evaluate_gr
                        evaluate_step, grasp_type, merge_contacts, slip, summarize)
 from .poses import interpolate_poses
 from .records import CONTACT_COLUMNS, BodyRecord, SceneResult, StepContacts
-from .runner import Scene, interpolate_trajectory
+from .runner import Scene, StepState, interpolate_trajectory
 from .task_carrom import carrom_task
 from .task_jar import jar_task
 from .task_latch import latch_task
@@ -22,7 +22,7 @@ from .tasks import (ExecutableGrasp, SceneTrajectory, TaskOutcome, grasp_traject
                     judge_criteria, make_object, object_motion_trajectory,
                     plan_executable_grasp, pouring_task, run_grasp_scene)
 
-__all__ = ["Scene", "SceneResult", "StepContacts", "BodyRecord", "CONTACT_COLUMNS",
+__all__ = ["Scene", "SceneResult", "StepContacts", "StepState", "BodyRecord", "CONTACT_COLUMNS",
            "interpolate_trajectory", "interpolate_poses",
            "GraspEvaluation", "compare_grasps", "detect_drop", "evaluate_grasp",
            "evaluate_step", "grasp_type", "merge_contacts", "slip", "summarize",

@@ -48,7 +48,7 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 import pybullet as p
@@ -63,8 +63,30 @@ from .poses import (interpolate_poses, interpolate_trajectory, matrices_to_quate
                     matrix_to_pos_quat, pos_quat_to_matrices)
 from .records import CONTACT_COLUMNS, BodyRecord, SceneResult, StepContacts, contact_rows
 
-__all__ = ["Scene", "SceneResult", "StepContacts", "BodyRecord", "CONTACT_COLUMNS",
+__all__ = ["Scene", "SceneResult", "StepContacts", "StepState", "BodyRecord", "CONTACT_COLUMNS",
            "interpolate_trajectory", "interpolate_poses"]
+
+
+@dataclass
+class StepState:
+    """What a :meth:`Scene.run` controller sees before a step.
+
+    Attributes:
+        step: the step index.  time: its command time (s).
+        q: the measured joint angles after the previous step (Q,), a list.
+        targets: this step's joint targets from the trajectory (Q,), a list.
+        object_position: (3,) world position of the object after the previous step.
+        object_orientation: (4,) its world quaternion (x, y, z, w).
+        scene: the :class:`Scene` (for the base pose, the extra bodies' ids, queries).
+    """
+
+    step: int
+    time: float
+    q: list
+    targets: list
+    object_position: tuple
+    object_orientation: tuple
+    scene: "Scene"
 
 
 @dataclass
@@ -561,7 +583,9 @@ class Scene:
             record: bool = True, commanded_motion: dict | None = None,
             snapshots: str | Path | None = None, gif: str | Path | None = None,
             camera: dict | None = None, gif_fps: float = 10.0,
-            base_poses: Tensor | None = None) -> SceneResult:
+            base_poses: Tensor | None = None,
+            controller: Callable[[StepState], Sequence[float] | None] | None = None
+            ) -> SceneResult:
         """Execute a trajectory and record every step.
 
         Args:
@@ -587,6 +611,12 @@ class Scene:
             base_poses: (T, 4, 4) world poses of the hand root frame at the time stamps
                 ``t`` (needs ``movable_base=True``): the base follows them (interpolated, the
                 last one held), e.g. a wrist turning to pour.
+            controller: a feedback hook called before every step with a
+                :class:`StepState` (the measured joints and the object's pose after the
+                previous step, this step's joint targets); it returns replacement joint
+                targets (Q values, ``hand.joint_names`` order) or None to keep them. Coupled
+                joints still follow their masters' measured angles and the breakaway still
+                applies, after the controller.
 
         Returns:
             :class:`SceneResult`.
@@ -684,8 +714,17 @@ class Scene:
         q_now = pbh.joint_values()
         follow = self._followers if self.coupling_mode == "follow" else []
         group_of = {k: gi for gi, (k, *_rest) in enumerate(groups)}
+        obj_pose = p.getBasePositionAndOrientation(obj_id, physicsClientId=cid)
         for i in range(n_steps):
             tgt = list(targets[i])
+            if controller is not None:
+                new = controller(StepState(i, i * dt, q_now, tgt, obj_pose[0], obj_pose[1],
+                                           self))
+                if new is not None:
+                    if len(new) != n_q:
+                        raise ValueError(f"the controller returned {len(new)} joint targets, "
+                                         f"expected {n_q}")
+                    tgt = [float(v) for v in new]
             if groups:
                 touching = {k for k, _ in last_raw}
                 for gi, (k, m, _fol, _link) in enumerate(groups):
@@ -725,6 +764,8 @@ class Scene:
             for k, (b, joints) in enumerate(tracked):
                 pos, orn = p.getBasePositionAndOrientation(b, physicsClientId=cid)
                 poses[k, i, :3], poses[k, i, 3:] = pos, orn
+                if k == 0:
+                    obj_pose = (pos, orn)
                 if joints:
                     joint_rec[k][i] = [s[0] for s in p.getJointStates(b, joints,
                                                                        physicsClientId=cid)]

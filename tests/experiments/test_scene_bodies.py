@@ -188,3 +188,37 @@ def test_bad_bodies_raise(dexmart, plan):
         t = torch.tensor([0.0, 0.1], dtype=torch.float64)
         with pytest.raises(ValueError, match="body 'ball' spawned in collision"):
             scene.run(t, q=q_closed.expand(2, -1))
+
+
+def test_a_controller_sees_the_last_step_and_replaces_the_targets(dexmart):
+    """The feedback hook: it is called once per step with the state after the previous
+    step, and the targets it returns are the ones executed and recorded."""
+    far = Cube(0.01).with_pose(_pose(0.3, 0.0, 0.0))
+    lo, hi = dexmart.actuator_lower, dexmart.actuator_upper
+    a = torch.stack([lo + 0.2 * (hi - lo), lo + 0.8 * (hi - lo)])
+    t = torch.tensor([0.0, 0.5], dtype=torch.float64)
+    hold = dexmart.joints_from_actuators(a[0]).tolist()
+    seen = []
+
+    def controller(state):
+        seen.append((state.step, state.time, list(state.q), state.object_position))
+        return hold
+
+    with _scene(dexmart, far) as scene:
+        r = scene.run(t, a=a, controller=controller)   # no support: the cube falls
+        free = scene.run(t, a=a)
+        with pytest.raises(ValueError, match="the controller returned 3 joint targets"):
+            scene.run(t, a=a, controller=lambda s: [0.0, 0.0, 0.0])
+    assert [s[0] for s in seen] == list(range(r.n_steps))
+    assert seen[5][1] == pytest.approx(5 * r.time_step)
+    for i in (1, 10, r.n_steps - 1):   # the state is the record of the step before
+        torch.testing.assert_close(torch.tensor(seen[i][2], dtype=torch.float64), r.q[i - 1])
+        torch.testing.assert_close(torch.tensor(seen[i][3], dtype=torch.float64),
+                                   r.object_pose_world[i - 1, :3, 3])
+    # the hand held its start posture (coupled joints following their masters)
+    master = [j for j in range(dexmart.n_joints) if j not in {f[0] for f in scene._followers}]
+    torch.testing.assert_close(r.q_target[:, master],
+                               torch.tensor(hold, dtype=torch.float64)[master].expand(
+                                   r.n_steps, -1))
+    assert float((r.q[-1] - torch.tensor(hold, dtype=torch.float64)).abs().max()) < 0.02
+    assert float((free.q[-1] - r.q[-1]).abs().max()) > 0.2   # without it the hand closes
