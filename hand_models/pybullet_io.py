@@ -17,12 +17,13 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import operator
 import shutil
 import struct
 import tempfile
 import zlib
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 import pybullet as p
@@ -168,6 +169,7 @@ class PyBulletHand:
             cols = [k for k, (bb, _) in enumerate(self.joint_refs) if bb == b]
             if cols:
                 self._groups.append((b, [self.joint_refs[k][1] for k in cols], cols))
+        self._read_joints = self._reader()
         dyn = p.getDynamicsInfo(self.body_id, -1, physicsClientId=client)
         self._base_inertial = pose_to_matrix(dyn[3], dyn[4])
 
@@ -202,22 +204,47 @@ class PyBulletHand:
     def command(self, targets: list[float], forces: list[float], position_gains: list[float],
                 velocity_gains: list[float]) -> None:
         """Position-control command of every joint from plain lists in ``hand.joint_names``
-        order, unchecked (the fast path of a stepping loop)."""
+        order, unchecked."""
+        self.motor_sender(forces, position_gains, velocity_gains)(targets)
+
+    def motor_sender(self, forces: Sequence[float], position_gains: Sequence[float],
+                     velocity_gains: Sequence[float]) -> Callable[[Sequence[float]], None]:
+        """A function ``send(targets)`` that commands position targets (Q values in
+        ``hand.joint_names`` order) with these fixed force bounds and gains: the fast path
+        of a stepping loop (the per-body argument lists are built once)."""
+        cid, calls = self.client, []
         for b, idx, cols in self._groups:
-            p.setJointMotorControlArray(
-                b, idx, p.POSITION_CONTROL, targetPositions=[targets[k] for k in cols],
-                targetVelocities=[0.0] * len(cols), forces=[forces[k] for k in cols],
-                positionGains=[position_gains[k] for k in cols],
-                velocityGains=[velocity_gains[k] for k in cols], physicsClientId=self.client)
+            pick = operator.itemgetter(*cols) if len(cols) > 1 else (lambda x, k=cols[0]: (x[k],))
+            calls.append((b, idx, pick, [0.0] * len(cols), [float(forces[k]) for k in cols],
+                          [float(position_gains[k]) for k in cols],
+                          [float(velocity_gains[k]) for k in cols]))
+        control = p.POSITION_CONTROL
+        send_one = p.setJointMotorControlArray
+
+        def send(targets: Sequence[float]) -> None:
+            for b, idx, pick, zeros, f, kp, kv in calls:
+                send_one(b, idx, control, targetPositions=pick(targets), targetVelocities=zeros,
+                         forces=f, positionGains=kp, velocityGains=kv, physicsClientId=cid)
+
+        return send
 
     def joint_values(self) -> list[float]:
         """Current joint values as a plain list in ``hand.joint_names`` order (the fast path
         of a stepping loop; :meth:`joint_positions` returns a tensor)."""
-        out = [0.0] * self.hand.n_joints
-        for b, idx, cols in self._groups:
-            for k, s in zip(cols, p.getJointStates(b, idx, physicsClientId=self.client)):
-                out[k] = s[0]
-        return out
+        return self._read_joints()
+
+    def _reader(self) -> Callable[[], list[float]]:
+        cid, get = self.client, p.getJointStates
+        groups = [(b, idx) for b, idx, _ in self._groups]
+        flat = [k for _, _, cols in self._groups for k in cols]   # body order -> joint
+        where = [flat.index(j) for j in range(self.hand.n_joints)]
+        order = operator.itemgetter(*where)
+
+        def read() -> list[float]:
+            return list(order([s[0] for b, idx in groups for s in get(b, idx,
+                                                                       physicsClientId=cid)]))
+
+        return read
 
     def set_actuators(self, a, *, reset: bool = False, forces: Sequence[float] | None = None,
                       position_gain: float = 0.3) -> Tensor:

@@ -690,6 +690,7 @@ class Scene:
         a_list = a_cmd.tolist()
         forces = list(self._forces)
         kp, kv = [self.position_gain] * n_q, [self.velocity_gain] * n_q
+        send = pbh.motor_sender(forces, kp, kv)
         groups = self._breakaway_groups
         group_link = [pbh.link_indices[g[3]] for g in groups]
         coupling = hand.coupling.tolist()
@@ -742,7 +743,7 @@ class Scene:
             for j, m, k, ratio, off_j, off_m in follow:
                 if group_of.get(k) not in locked:  # engaged: rigid coupling to the master
                     tgt[j] = ratio * (q_now[m] - off_m) + off_j
-            pbh.command(tgt, forces, kp, kv)
+            send(tgt)
             tc = i * dt
             for sup in supports:
                 c, f0, t0, dur = sup
