@@ -117,17 +117,21 @@ _SQUEEZE, _T_PUSH, _T_PREP, _PEAK = 0.002, 0.35, 0.6, 1.875
 #: Probe depths (m) below the held striker at which its fall path is checked, the steps
 #: (fractions of each actuator's range) of the release posture's search grid, and the
 #: fractions of the opening at which it must not press the striker.
-_FALL_PROBES = (0.0, 0.005, 0.01, 0.015, 0.02, 0.025, 0.03)
-_GRID_STEPS = (-0.4, -0.25, -0.12, 0.0, 0.12, 0.25, 0.4)
-_PATH_CHECKS = (0.25, 0.5, 0.75)
-#: The gap (m) every finger opens at the common let-go instant, and where that instant lies
-#: on the opening's minimum-jerk profile (0..1).
-_LET_GO, _U_LET_GO = 5e-4, 0.5
+_FALL_PROBES = (0.0, 0.008, 0.016, 0.024)
+_GRID_STEPS = (-0.3, -0.15, 0.0, 0.15, 0.3)
+_PATH_CHECKS = (0.33, 0.67)
+#: The gap (m) every finger opens when it lets go of the striker.
+_LET_GO = 5e-4
+#: Actuator steps (rad) of the let-go search for a finger a joint limit keeps from
+#: drawing back along its contact normal.
+_LET_GO_STEPS = (-0.12, -0.06, -0.03, 0.0, 0.03, 0.06, 0.12)
 #: Planning seeds tried, and the largest tilt (deg) from horizontal of a grasping finger's
 #: contact normal (more: the finger is under the striker's face).
 _N_SEEDS, _MAX_TRAY = 16, 60.0
 #: Depth (m) below the hand's root of the slab that measures the fingers' lowest points.
 _FLOOR = 0.2
+#: Grid steps (fractions of each actuator's range) of the pushing finger's posture search.
+_PUSH_STEPS = tuple(i / 6 for i in range(7))
 
 
 def _lowest(hand, make_scene, postures: Tensor) -> Tensor:
@@ -155,8 +159,8 @@ def _finger_actuators(hand, finger: str) -> list[int]:
 
 
 def _release_posture(hand, grasp, a_grip: Tensor, held: Tensor, make_scene, clearance: float
-                     ) -> tuple[Tensor, dict[str, float], dict[str, float]]:
-    """Where the fingers open to and when each lets go.
+                     ) -> tuple[Tensor, dict[str, float]]:
+    """Where the fingers open to.
 
     Per grasping finger, the move of its own actuators on a grid around the grip
     (:data:`_GRID_STEPS` of each actuator's range) that leaves the most room around the
@@ -164,12 +168,10 @@ def _release_posture(hand, grasp, a_grip: Tensor, held: Tensor, make_scene, clea
     finger's least gap to the striker (PyBullet's collision shapes) there and lowered by
     :data:`_FALL_PROBES`, capped at ``clearance``. A candidate whose straight opening in
     actuator space presses the striker deeper than the grip does is dropped; among equal
-    gaps the smallest move wins. Then, on that straight opening, the fraction at which the
-    finger's gap to the held striker reaches :data:`_LET_GO` (bisection).
+    gaps the smallest move wins.
 
     Returns:
-        ``(a, gaps, let_go)``: the release posture (A,), each grasping finger's least gap
-        (m) and its let-go fraction.
+        ``(a, gaps)``: the release posture (A,) and each grasping finger's least gap (m).
     """
     dt = a_grip.dtype
     lo, hi = hand.actuator_lower.to(dt), hand.actuator_upper.to(dt)
@@ -214,36 +216,113 @@ def _release_posture(hand, grasp, a_grip: Tensor, held: Tensor, make_scene, clea
         k = int(ok[size[ok].argmin()])
         a_rel[own[f]] = cands[k, own[f]]
         best_gap[f] = float(best)
-    # let-go fractions: bisection of every finger's gap on its straight opening at once
-    s_lo = torch.zeros(len(fingers), dtype=dt)
-    s_hi = torch.ones(len(fingers), dtype=dt)
+    return a_rel, best_gap
+
+
+def _touch_points(hand, grasp, q: Tensor) -> Tensor:
+    """(..., C, 3) the grasp's touching points (fixed on their links) at joints ``q``
+    (..., Q), hand frame."""
+    fk0, fk = hand.forward_kinematics(grasp.q), hand.forward_kinematics(q)
+    out = []
+    for link, pt in zip(grasp.links, grasp.finger_points):
+        T0, T = fk0[link], fk[link]
+        local = T0[:3, :3].mT @ (pt.to(T0) - T0[:3, 3])
+        out.append((T[..., :3, :3] @ local.to(T)[:, None])[..., 0] + T[..., :3, 3])
+    return torch.stack(out, dim=-2)
+
+
+def _let_go(hand, grasp, a_grip: Tensor, a_rel: Tensor, held: Tensor, make_scene
+            ) -> tuple[Tensor, dict[str, str]]:
+    """The posture (A,) at which every grasping finger has just let go of the striker held
+    at ``held`` (4, 4, hand frame): its touching point drawn back along the finger's contact
+    normal (PyBullet's, at the grip) by its depth plus :data:`_LET_GO`, all fingers in one
+    fingertip IK solve, so none slides along the rim while letting go. For a finger that
+    the IK cannot free that way (a joint limit), the move of its own actuators on a small
+    grid (:data:`_LET_GO_STEPS`) that opens the gap with the least sliding of its touching
+    point across the normal.
+
+    Returns:
+        ``(a, how)``: the let-go posture and, per finger, ``"normal"``, ``"search"`` or
+        ``"stuck"`` (nothing on the grid frees it).
+    """
+    dt = a_grip.dtype
+    fingers = list(grasp.fingers)
+    q_grip = hand.joints_from_actuators(a_grip)
+    out, how = a_grip.clone(), {}
     with make_scene(grasp.object.with_pose(held)) as scene:
-        for _ in range(12):
-            mid = 0.5 * (s_lo + s_hi)
-            a_mid = a_grip.clone()
-            for j, f in enumerate(fingers):
-                a_mid[own[f]] = a_grip[own[f]] + mid[j] * (a_rel[own[f]] - a_grip[own[f]])
-            g = torch.tensor(gap_of(scene, hand.joints_from_actuators(a_mid)), dtype=dt)
-            opened = g >= _LET_GO
-            s_hi = torch.where(opened, mid, s_hi)
-            s_lo = torch.where(opened, s_lo, mid)
-    let_go = {f: float(s_hi[j]) for j, f in enumerate(fingers)}
-    return a_rel, best_gap, let_go
+        depth = scene.finger_depths(q_grip, fingers)
+        targets = _touch_points(hand, grasp, q_grip)
+        for i, f in enumerate(fingers):
+            d, n = depth[f]
+            if n is not None and d > -_LET_GO:
+                targets[i] = targets[i] - (d + _LET_GO) * n.to(dt)
+        a_ik, _ = contact_ik(hand, grasp, targets, q_grip)
+        for f in fingers:
+            ks = _finger_actuators(hand, f)
+            out[ks] = a_ik.to(dt)[ks]
+        gap = scene.finger_depths(hand.joints_from_actuators(out), fingers)
+        stuck = [f for f in fingers if -gap[f][0] < 0.5 * _LET_GO]
+        how = {f: "stuck" if f in stuck else "normal" for f in fingers}
+        if stuck:
+            # a joint limit blocks the normal: the small move of the finger's own actuators
+            # that opens the gap with the least sliding of its touching point along the rim
+            steps = torch.tensor(_LET_GO_STEPS, dtype=dt)
+            n_dim = max(len(_finger_actuators(hand, f)) for f in stuck)
+            grid = torch.cartesian_prod(*[steps] * n_dim).reshape(-1, n_dim)
+            cands = out.expand(grid.shape[0], -1).clone()
+            for f in stuck:
+                for d, k in enumerate(_finger_actuators(hand, f)):
+                    cands[:, k] = a_grip[k] + grid[:, d]
+            cands = hand.clamp_actuators(cands)
+            q_c = hand.joints_from_actuators(cands)
+            moved = _touch_points(hand, grasp, q_c) - _touch_points(hand, grasp, q_grip)
+            best = {f: (float("inf"), None) for f in stuck}
+            for f in stuck:
+                i, n = fingers.index(f), depth[f][1]
+                m = moved[:, i]
+                slide = (m - (m @ n.to(dt))[:, None] * n.to(dt)).norm(dim=-1) \
+                    if n is not None else m.norm(dim=-1)
+                for k in torch.argsort(slide).tolist():
+                    if -scene.finger_depths(q_c[k], [f])[f][0] >= _LET_GO:
+                        best[f] = (float(slide[k]), k)
+                        break
+            for f in stuck:
+                ks = _finger_actuators(hand, f)
+                if best[f][1] is not None:
+                    out[ks] = cands[best[f][1], ks]
+                    how[f] = "search"
+    return out, how
 
 
-def _opening(hand, fingers, a_grip: Tensor, a_rel: Tensor, let_go: dict[str, float],
-             u: Tensor) -> Tensor:
-    """(K, A) the opening sampled at profile values ``u`` (K,) in [0, 1]: each finger moves
-    straight (actuator space) from the grip to the release posture, time-warped so that all
-    reach their let-go fraction at ``u = _U_LET_GO`` together."""
-    out = a_grip.expand(u.shape[0], -1).clone()
-    for f in fingers:
-        ks = _finger_actuators(hand, f)
-        s_f = let_go[f]
-        phi = torch.where(u <= _U_LET_GO, u / _U_LET_GO * s_f,
-                          s_f + (u - _U_LET_GO) / (1 - _U_LET_GO) * (1 - s_f))
-        out[:, ks] = a_grip[ks] + phi[:, None] * (a_rel[ks] - a_grip[ks])
-    return out
+def _push_posture(hand, finger: str, make_scene, dtype) -> tuple[Tensor, Tensor]:
+    """The pushing posture (A,) and its push direction (3,) (unit, horizontal, hand frame).
+
+    The other fingers open fully; ``finger``'s own actuators come from a grid over their
+    ranges (:data:`_PUSH_STEPS`): among the postures whose last link points at least 30 deg
+    forward of straight down (the fingertip leads, so the rounded tip meets the striker's
+    rim and no link above it does), the one whose fingertip point lies least above the
+    finger's lowest collision shape. It pushes along its pointing direction, horizontal.
+    """
+    lo, hi = hand.actuator_lower.to(dtype), hand.actuator_upper.to(dtype)
+    own = _finger_actuators(hand, finger)
+    steps = torch.tensor(_PUSH_STEPS, dtype=dtype)
+    grid = torch.cartesian_prod(*[steps] * len(own)).reshape(-1, len(own))
+    cands = hand.clamp_actuators(torch.zeros(hand.n_actuators, dtype=dtype)).expand(
+        grid.shape[0], -1).clone()
+    for d, k in enumerate(own):
+        cands[:, k] = lo[k] + grid[:, d] * (hi[k] - lo[k])
+    i_tip = hand.finger_names.index(finger)
+    links = [ln for ln in hand.link_names if hand.finger_of_link(ln) == finger]
+    last = links[links.index(hand.fingertip_links[i_tip]) - 1]
+    q = hand.joints_from_actuators(cands)
+    tip = hand.fingertip_positions(q)[:, i_tip]
+    point = tip - hand.forward_kinematics(q)[last][:, :3, 3]
+    point = point / point.norm(dim=-1, keepdim=True)
+    ahead = point[:, :2].norm(dim=-1) >= 0.5
+    rise = tip[:, 2] - _lowest(hand, make_scene, cands)
+    k = int(torch.argmin(rise.masked_fill(~ahead, float("inf"))))
+    direction = torch.cat([point[k, :2], point.new_zeros(1)])
+    return cands[k], direction / direction.norm()
 
 
 def _rim_grasp(hand, disc: Cylinder, make_scene, seeds) -> ExecutableGrasp:
@@ -405,8 +484,7 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
         return t_a + torch.linspace(0.0, 1.0, n, dtype=dt)[1:] * (t_b - t_a)
 
     s_c, s_l, s_s, s_p = profile(n_c), profile(n_l), profile(n_s), profile(half + 1)
-    # the opening's profile: ease to the common let-go, then snap open
-    u_o = torch.cat([_U_LET_GO * profile(n_e), _U_LET_GO + (1 - _U_LET_GO) * profile(n_k)])
+    s_e, s_k = profile(n_e), profile(n_k)
     t0 = base.duration
     t_carry_end = t0 + float(t_carry)
     t_open_end = t_carry_end + float(t_open)
@@ -425,17 +503,9 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
     phases.update({"carry": (t0, t_carry_end), "place": (t_carry_end, t_settle_end),
                    "prepare": (t_settle_end, t_prep_end), "push": (t_prep_end, t_push_end),
                    "coast": (t_push_end, end)})
-    # the push line: the rim's horizontal inward normal at the thumb's contact (hand frame);
-    # the push posture: the thumb's contact drawn back `_STANDOFF` along it (the pad faces
-    # the rim), the other fingers open out of its way
-    pose0 = grasp.object.pose.to(dt)
-    radial = pose0[:3, 3] - grasp.points.to(dt)
-    radial = radial - (radial @ pose0[:3, 2])[:, None] * pose0[:3, 2]
-    radial = radial / radial.norm(dim=-1, keepdim=True)
-    a_push = hand.clamp_actuators(torch.zeros(hand.n_actuators, dtype=dt))
-    thumb = _finger_actuators(hand, grasp.fingers[0])
-    a_back, _ = contact_ik(hand, grasp, grasp.points.to(dt) - _STANDOFF * radial, grasp.q)
-    a_push[thumb] = a_back.to(dt)[thumb]
+    # the push: the thumb pointing forward and down, its fingertip nearly its lowest point
+    # (the other fingers open out of its way); it pushes where it points
+    a_push, push_dir = _push_posture(hand, grasp.fingers[0], make_scene, dt)
     base_dt = 1.0 / 240.0
 
     def heights(a_pre: Tensor, a_rel: Tensor) -> Tensor:
@@ -462,7 +532,7 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
             z0 = float(B0[2, 3])
             low = z0 + float(lows[0])
             low_push = z0 + float(lows[1])
-            top = min(low, low_push) - float(board_clearance)
+            top = low - float(board_clearance)
             # the fingers extend for the push while the wrist moves across: lift enough
             # that their sweep clears the striker's top by `board_clearance`
             lift = max(float(release_lift), top + float(striker_height) + float(
@@ -474,7 +544,7 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
             goal = target_world if aim is None else aim
             # prepare: across (lifted) until the thumb tip stands `standoff` behind the
             # striker's rim on the push line, then down; push along the thumb's normal
-            n_th = B0[:3, :3] @ radial[0]
+            n_th = B0[:3, :3] @ push_dir
             start = goal - (float(striker_radius) + _STANDOFF) * n_th[:2]
             shift = torch.cat([start - tip[:2], tip.new_zeros(1)])
             up = tip.new_tensor([0.0, 0.0, lift])
@@ -514,9 +584,12 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
     held_offset = first.object_pose_world[i_c, :2, 3] - ex["target_world"]
     carry_xy = tgt - held_offset if correct_carry else tgt
     # 2. the opening, planned against the striker where it is held
-    a_pre, gaps, let_go = _release_posture(hand, grasp, a_grip, held, make_scene,
-                                           float(release_clearance))
-    a_rel = _opening(hand, grasp.fingers, a_grip, a_pre, let_go, u_o)
+    a_pre, gaps = _release_posture(hand, grasp, a_grip, held, make_scene,
+                                   float(release_clearance))
+    a_let, let_go = _let_go(hand, grasp, a_grip, a_pre, held, make_scene)
+    # ease every finger off along its contact normal to the let-go, then snap open
+    a_rel = torch.cat([a_grip + s_e[:, None] * (a_let - a_grip),
+                       a_let + s_k[:, None] * (a_pre - a_let)])
     # 3. a run up to the settle finds where the striker lies (the simulation is
     # deterministic, so the full run repeats it); 4. the full run aims the push there
     lows = heights(a_pre, a_rel)
@@ -532,7 +605,8 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
     result.info.update(extras)
     result.info.update({"plan": plan, "aim": aim, "paper_push_force": PAPER_PUSH_FORCE,
                         "held_offset": held_offset, "carry": carry_xy,
-                        "release_posture": a_pre, "release_gaps": gaps, "let_go": let_go,
+                        "release_posture": a_pre, "release_gaps": gaps, "let_go_posture": a_let,
+                        "let_go": let_go,
                         "push_speed": _PEAK * stroke / t_push, "t_push": t_push,
                         "board_mu": float(board_friction) * float(friction),
                         "aim_error": float((result.object_pose_world[info["settle_step"], :2, 3]
