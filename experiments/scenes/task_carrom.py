@@ -3,28 +3,51 @@ on a flat board and pushed by the fingers.
 
 The scene: the hand's base is carried by a stiff constraint (``movable_base``, the "arm"),
 the striker is a flat disc (a :class:`~hand_models.objects.Cylinder`, axis vertical) held
-by a tripod, and the board is a static box built here from a PyBullet primitive, its top
-``board_clearance`` below the hand's lowest collision shape over the grasping, releasing and
-pushing postures (the Dexmart fingertips reach about 19 mm below the striker's rim, so the
-striker falls that far when released). The run:
+by a tripod, the board a static 0.8 m square box whose top lies ``board_clearance`` below the
+fingers' lowest point over the grip and the opening (measured exactly, by closest points to
+a probe slab: collision AABBs of tilted links overstate it by millimetres). The Dexmart's
+fingers curl 8-17 mm below the striker's rim around a 40 mm disc, so the striker cannot be
+set down while held: it is let go and drops that far. The run:
 
 * **close / release / hold**: the grasp of :func:`experiments.scenes.tasks.grasp_trajectory`
   (the support fades, the hand alone holds the striker);
-* **carry**: the wrist moves the striker (minimum jerk) by ``target`` in the board plane;
-* **place**: the squeeze eases to the touching grasp (the striker slides down between the
-  fingertips onto the board), then the contacts draw back ``release_retreat`` along their
-  normals; the striker settles, and its position gives the *release error*;
-* **prepare**: the fingers other than the thumb extend out of the way while the wrist rises
-  by 25 mm, moves across until the thumb tip stands 15 mm behind the striker's rim on the
-  push line (the thumb's grasp normal, horizontal) and comes down until the hand's lowest
-  point is ``board_clearance`` above the board;
+* **carry**: the wrist moves the striker (minimum jerk) to above the target;
+* **place**: the fingers *ease off* (``t_open - t_snap``): every touching point draws back
+  along its finger's contact normal until all fingers have let go together (a fingertip IK
+  solve; a finger held by a joint limit takes the grid move that slides least along the
+  rim), then *snap open* (``t_snap``) to the release posture, which leaves
+  ``release_clearance`` between every grasping finger and the striker where it was held and
+  24 mm below (its fall path), so it falls free; the wrist rises, the striker settles, and
+  its position gives the *release error*;
+* **prepare**: the fingers other than the thumb extend out of the way while the wrist moves
+  across, then comes down until the thumb's fingertip stands 15 mm behind the striker's rim
+  and the thumb's lowest point is ``board_clearance`` above the board;
 * **push**: the wrist moves the thumb ``15 mm + push_distance`` along the push line (minimum
-  jerk over ``t_push``): the thumb pushes the striker, which slides on once it decelerates;
+  jerk over ``t_push``, peak speed ``push_speed``): the thumb pushes the striker, which
+  slides on once the thumb decelerates faster than board friction can;
 * **coast**: the command is held while the striker slides on the board.
 
-The striker's resting place is only known once it has settled, so a first run stops after
-the settle and the full run (identical up to there: PyBullet DIRECT is deterministic) aims
-the push at the place the first one found, as a player looks before striking.
+Three pieces make the release reliable (each measured below):
+
+* **a rim grasp**: the tripod comes from the planning seeds ``seed .. seed + 15`` (first
+  one that passes): the first executable tripod whose every finger touches the rim (its
+  contact normal, PyBullet's, within 60 deg of horizontal); a finger under a face carries
+  the striker like a tray and drags it when it withdraws;
+* **a look before letting go**: a first run carries the striker by ``target`` with the grip
+  held; the striker has settled 2-5 mm off in the grip, and the recorded run carries by
+  ``target`` minus that offset (``correct_carry``) and plans the opening against the pose
+  measured there (PyBullet DIRECT is deterministic, so that pose is the recorded one);
+* **a clean opening**: let go along the contact normals, all at once, then snap clear of
+  the fall path (a straight blend in actuator space pressed the striker first and dragged
+  it 17 mm, a retreat along the planned normals left the middle finger, at its abduction
+  limit, under the rim).
+
+A second run stops after the settle and the recorded run (identical up to there) aims the
+push at the place the striker lies, as a player looks before striking. The pushing posture
+is searched too: the thumb pointing at least 30 deg forward of straight down with its
+fingertip nearly its lowest point, so the rounded tip meets the rim; the push goes where it
+points (the thumb's grasp contact drawn back 15 mm met the rim's top edge and pressed the
+striker into the board, 1.7 N down, pinning it at 0.3 m/s).
 
 Criteria (measured on the recorded run): ``release_error``, the horizontal distance of the
 settled striker from the target (m); ``released``, no hand contact on the striker at the end
@@ -36,19 +59,80 @@ applies to the striker during the push (N; the paper reports 1.25 N); ``push_con
 separation to the end of the run (m). Thresholds: ``release_error <= max_release_error``
 (5 mm), ``released``, ``striker_speed >= min_speed`` (0.1 m/s).
 
-Measured (Dexmart, defaults, seed 0; the striker 40 mm across, 12 mm thick, 15 g): the
-task succeeds: release error 4.2 mm (the striker tilts by up to 60 deg between the thumb and
-the middle finger while they open and lands 4 mm off; without rolling friction it then
-wobbles on its rim, tilted 5 deg, like Euler's disk), separation speed 0.26 m/s, peak
-pushing force 0.47 N and mean 0.055 N over 0.14 s of contact (the paper reports 1.25 N);
-it then slides 24 mm (``v^2 / (2 mu g)`` with ``mu = 0.15`` predicts 24 mm). The release is
-sensitive to the striker and the release posture, because a three-finger grasp on the rim
-of a thin disc lets it pivot about the thumb-middle line: other targets (0.02, 0.02),
-(0.03, 0), (0, 0.03) give 2.4-4.6 mm, but the grasp planned from seed 8 keeps the striker
-wedged between two fingers after the opening (``released`` False, 13 mm), a 10 mm thick
-striker tilts 30 deg in the grip during the carry and lands 23-27 mm off, a 16 mm one
-9.9 mm off (peak force 1.20 N), and a release retreat of 8 mm instead of 15 mm leaves
-the 12 mm striker wedged (10 mm).
+Measured (Dexmart, defaults: seed 0, striker 40 mm across, 12 mm thick, 15 g, target
+(0.03, 0.02) m, friction 1 with the hand and 0.15 with the board, soft fingers 2 mm): the
+task succeeds: the striker sits 3.1 mm off in the grip after the blind carry, drops 15.8 mm
+and lands 0.9 mm from the target; separation speed 0.31 m/s (0.40 m/s commanded), peak
+pushing force 0.53 N, mean 0.045 N over 0.18 s of contact; it then slides 31.5 mm
+(``v^2 / (2 mu g)`` predicts 31.6 mm). Sweep (one setting changed each; release error in
+mm, the planning seed found, separation speed):
+
+=============================  =====  =====  ======  ============================
+setting                        seed   error  speed   note
+=============================  =====  =====  ======  ============================
+defaults                       0      0.9    0.31
+target (0, 0.03)               0      0.3    0.31
+target (0.03, 0)               0      0.3    0.31
+target (-0.02, 0.02)           0      1.0    0.31
+target (0.02, -0.02)           0      0.3    0.31
+target (0.04, 0.04)            0      0.7    0.33
+seed 1                         1      1.0    0.31    held 4.3 mm off
+seed 2                         12     1.5    0.30    seeds 2-11 tray or no grasp
+striker 10 mm                  0      3.7    0.29    tilted 15 deg in the grip
+striker 10 mm, seed 1          1      0.8    0.30
+striker 14 mm                  0      0.9    0.33
+striker 16 mm                  15     0.7    0.32    seeds 0-14: no rim grasp
+striker 14 mm, seed 1          --     --     --      ValueError: no rim grasp in 1-16
+correct_carry=False            0      4.2    0.32    the held offset remains
+correct_carry=False, seed 1    1      5.2    0.31    fails
+correct_carry=False, seed 2    12     5.5    0.30    fails
+spinning_friction 0            12     7.1    0.33    fails: tilts 13 deg in the grip
+spinning_friction 4 mm         0      0.4    0.30
+friction 0.5                   0      3.7    0.36    board 0.075: slides 88 mm
+friction 1.5                   0      0.1    0.28
+release_clearance 5 mm         0      1.7    0.31
+t_snap 0.1 s                   0      2.7    0.30
+=============================  =====  =====  ======  ============================
+
+Rim grasps are rarer for thick strikers: among seeds 0-23 they are seeds 0, 1, 8, 9, 12, 14,
+23 (10 mm), 0, 1, 12, 19, 23 (12 mm), 0, 23 (14 mm) and 15 (16 mm).
+
+**The push force.** Impulse-momentum over the contact time ``T``: the thumb's impulse along
+the push line equals ``m v + mu_b int N dt``, the striker's momentum at separation plus
+the board's friction impulse while it slides (``N = m g - F_z``, its weight less the
+thumb's vertical force); on the recorded runs the two sides agree within 1 %. The mean
+force is that impulse over ``T``: at the default push ``m v = 4.6 mN s`` and the friction
+impulse 3.5 mN s over ``T = 0.18 s`` give 0.045 N. The striker rides with the thumb from
+contact to past mid-stroke, ``T ~ 0.057 m / v`` over the sweep, so the mean force grows
+roughly as ``m v^2 / 0.057 m + mu_b m g``; the peak is the thumb's impact on the resting
+striker,
+``~m v`` spread over a few 4 ms steps, so it grows about linearly with ``v`` and depends on
+the time step. The paper's 1.25 N, read as the mean force of a push at this separation
+speed (0.31 m/s), implies a contact of ``m v / (1.25 N - mu_b m g) = 3.7 ms``: an impact,
+one simulation step, not a push; with this stroke a mean of 1.25 N needs ``v ~ 2 m/s``
+(``push_speed`` 3.2 m/s), and a peak of 1.25 N ``v ~ 0.7 m/s`` (``push_speed`` 0.8 m/s).
+Sweep of ``push_speed`` on the default grasp (speed at separation, peak and mean force,
+contact time, impulse over ``m v + mu_b N T``):
+
+===========  =======  ======  ======  ======  =======  ===================================
+push_speed   t_push   speed   peak    mean    T        impulse ratio
+(m/s)        (s)      (m/s)   (N)     (N)     (s)
+===========  =======  ======  ======  ======  =======  ===================================
+0.2          0.70     0       0.24    0.010   1.36     no separation (see below)
+0.3          0.47     0.15    0.36    0.029   0.29     0.994
+0.40         0.35     0.31    0.53    0.045   0.18     0.996 (defaults)
+0.6          0.23     0.53    0.55    0.090   0.11     1.001
+0.8          0.18     0.72    1.22    0.158   0.079    1.000
+1.2          0.12     1.01    1.82    0.286   0.058    1.001
+1.6          0.088    1.27    2.11    0.442   0.046    1.001
+2.4          0.059    1.69    3.93    0.797   0.033    1.000
+3.2          0.044    1.98    5.04    1.234   0.025    1.000
+===========  =======  ======  ======  ======  =======  ===================================
+
+Below ``push_speed`` ~0.26 m/s the stroke's deceleration (``5.77 stroke / t_push^2``) stays under the
+board's ``mu_b g = 1.47 m/s^2``: the striker never outruns the thumb and stops with it (a
+push that places, not a shot). Fast shots slide far (1.4 m at 3.2 m/s: the board is 0.8 m
+across, so ``slide_distance`` then includes leaving it).
 
 Convention:
     World frame z up; the hand starts palm down (identity base orientation), so its root
@@ -130,6 +214,8 @@ _LET_GO_STEPS = (-0.12, -0.06, -0.03, 0.0, 0.03, 0.06, 0.12)
 _N_SEEDS, _MAX_TRAY = 16, 60.0
 #: Depth (m) below the hand's root of the slab that measures the fingers' lowest points.
 _FLOOR = 0.2
+#: Half the board's side (m): a carrom board, so fast shots slide out on it.
+_BOARD = 0.4
 #: Grid steps (fractions of each actuator's range) of the pushing finger's posture search.
 _PUSH_STEPS = tuple(i / 6 for i in range(7))
 
@@ -231,7 +317,7 @@ def _touch_points(hand, grasp, q: Tensor) -> Tensor:
     return torch.stack(out, dim=-2)
 
 
-def _let_go(hand, grasp, a_grip: Tensor, a_rel: Tensor, held: Tensor, make_scene
+def _let_go(hand, grasp, a_grip: Tensor, held: Tensor, make_scene
             ) -> tuple[Tensor, dict[str, str]]:
     """The posture (A,) at which every grasping finger has just let go of the striker held
     at ``held`` (4, 4, hand frame): its touching point drawn back along the finger's contact
@@ -248,7 +334,7 @@ def _let_go(hand, grasp, a_grip: Tensor, a_rel: Tensor, held: Tensor, make_scene
     dt = a_grip.dtype
     fingers = list(grasp.fingers)
     q_grip = hand.joints_from_actuators(a_grip)
-    out, how = a_grip.clone(), {}
+    out = a_grip.clone()
     with make_scene(grasp.object.with_pose(held)) as scene:
         depth = scene.finger_depths(q_grip, fingers)
         targets = _touch_points(hand, grasp, q_grip)
@@ -381,7 +467,8 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
 
     Args:
         hand: hand name or ``Hand``.
-        seed: planning seeds ``seed .. seed + 7`` and the scene's seed.
+        seed: planning seeds ``seed .. seed + 15`` (the first rim grasp, module docstring)
+            and the scene's seed.
         snapshots, gif, camera: images (see :meth:`experiments.scenes.runner.Scene.run`;
             the default camera looks down on the board).
         striker_radius, striker_height, striker_mass: the disc (m, m, kg; 15 g default).
@@ -427,8 +514,8 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
 
     Raises:
         ValueError: a non-positive size, mass, duration, speed or distance, a negative
-            friction, both ``t_push`` and ``push_speed``, a target not of shape (2,), or no
-            executable grasp of the striker.
+            friction, both ``t_push`` and ``push_speed``, ``t_snap >= t_open``, a target not
+            of shape (2,), or no executable rim grasp of the striker among the seeds.
     """
     from hand_models.hand import load_hand
 
@@ -543,13 +630,13 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
                 hand.fingertip_links.index(grasp.links[0])] + B0[:3, 3]) + carry
             goal = target_world if aim is None else aim
             # prepare: across (lifted) until the thumb tip stands `standoff` behind the
-            # striker's rim on the push line, then down; push along the thumb's normal
+            # striker's rim on the push line, then down; push where the thumb points
             n_th = B0[:3, :3] @ push_dir
             start = goal - (float(striker_radius) + _STANDOFF) * n_th[:2]
             shift = torch.cat([start - tip[:2], tip.new_zeros(1)])
             up = tip.new_tensor([0.0, 0.0, lift])
             # down until the pushing posture's lowest point is `board_clearance` above the
-            # board (the thumb tip, opened, is higher than the grasping fingertips)
+            # board
             ready = carry + shift - tip.new_tensor([0.0, 0.0, low_push - (top + float(
                 board_clearance))])
             above = ready.clone()
@@ -561,7 +648,7 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
                              ready + s_s[:, None] * stroke * n_th, (ready + stroke * n_th)[None]])
             base_poses = B0.expand(t.shape[0], 4, 4).clone()
             base_poses[:, :3, 3] += off
-            _board(scene.client, top, c0[:2].tolist(), 0.2, board_friction)
+            _board(scene.client, top, c0[:2].tolist(), _BOARD, board_friction)
             cam = {"target": [float(target_world[0]), float(target_world[1]), top],
                    "distance": 0.35, "yaw": 200.0, "pitch": -35.0}
             cam.update(camera or {})
@@ -586,7 +673,7 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
     # 2. the opening, planned against the striker where it is held
     a_pre, gaps = _release_posture(hand, grasp, a_grip, held, make_scene,
                                    float(release_clearance))
-    a_let, let_go = _let_go(hand, grasp, a_grip, a_pre, held, make_scene)
+    a_let, let_go = _let_go(hand, grasp, a_grip, held, make_scene)
     # ease every finger off along its contact normal to the let-go, then snap open
     a_rel = torch.cat([a_grip + s_e[:, None] * (a_let - a_grip),
                        a_let + s_k[:, None] * (a_pre - a_let)])
