@@ -6,8 +6,8 @@ the striker is a flat disc (a :class:`~hand_models.objects.Cylinder`, axis verti
 by a tripod, the board a static 0.8 m square box whose top lies ``board_clearance`` below the
 fingers' lowest point over the grip and the opening (measured exactly, by closest points to
 a probe slab: collision AABBs of tilted links overstate it by millimetres). The Dexmart's
-fingers curl 8-17 mm below the striker's rim around a 40 mm disc, so the striker cannot be
-set down while held: it is let go and drops that far. The run:
+fingers curl 8-25 mm below the striker's bottom around a 40 mm disc, so the striker cannot
+be set down while held: it is let go and drops that far. The run:
 
 * **close / release / hold**: the grasp of :func:`experiments.scenes.tasks.grasp_trajectory`
   (the support fades, the hand alone holds the striker);
@@ -29,10 +29,10 @@ set down while held: it is let go and drops that far. The run:
 
 Three pieces make the release reliable (each measured below):
 
-* **a rim grasp**: the tripod comes from the planning seeds ``seed .. seed + 15`` (first
-  one that passes): the first executable tripod whose every finger touches the rim (its
-  contact normal, PyBullet's, within 60 deg of horizontal); a finger under a face carries
-  the striker like a tray and drags it when it withdraws;
+* **a rim grasp**: the first executable tripod among the planning seeds
+  ``seed .. seed + 23`` whose every finger touches the rim (its contact normal, PyBullet's,
+  within 60 deg of horizontal); a finger under a face carries the striker like a tray and
+  drags it when it withdraws;
 * **a look before letting go**: a first run carries the striker by ``target`` with the grip
   held; the striker has settled 2-5 mm off in the grip, and the recorded run carries by
   ``target`` minus that offset (``correct_carry``) and plans the opening against the pose
@@ -44,8 +44,9 @@ Three pieces make the release reliable (each measured below):
 
 A second run stops after the settle and the recorded run (identical up to there) aims the
 push at the place the striker lies, as a player looks before striking. The pushing posture
-is searched too: the thumb pointing at least 30 deg forward of straight down with its
-fingertip nearly its lowest point, so the rounded tip meets the rim; the push goes where it
+is searched too (a grid over the thumb's actuators): the thumb pointing at least 30 deg
+forward of straight down with its fingertip nearly its lowest point, so the rounded tip
+meets the rim; the push goes where it
 points (the thumb's grasp contact drawn back 15 mm met the rim's top edge and pressed the
 striker into the board, 1.7 N down, pinning it at 0.3 m/s).
 
@@ -62,77 +63,83 @@ separation to the end of the run (m). Thresholds: ``release_error <= max_release
 Measured (Dexmart, defaults: seed 0, striker 40 mm across, 12 mm thick, 15 g, target
 (0.03, 0.02) m, friction 1 with the hand and 0.15 with the board, soft fingers 2 mm): the
 task succeeds: the striker sits 3.1 mm off in the grip after the blind carry, drops 15.8 mm
-and lands 0.9 mm from the target; separation speed 0.31 m/s (0.40 m/s commanded), peak
-pushing force 0.53 N, mean 0.045 N over 0.18 s of contact; it then slides 31.5 mm
-(``v^2 / (2 mu g)`` predicts 31.6 mm). Sweep (one setting changed each; release error in
-mm, the planning seed found, separation speed):
+and lands 0.1 mm from the target; separation speed 0.31 m/s (0.40 m/s commanded), peak
+pushing force 0.50 N, mean 0.045 N over 0.18 s of contact; it then slides 33.0 mm
+(``v^2 / (2 mu g)`` predicts 32.7 mm). Sweep (one setting changed each; the planning seed
+found, release error in mm, separation speed in m/s); the landing scatters by about a
+millimetre with any change (a 0.4 m instead of 0.8 m board moved the default to 0.9 mm):
 
-=============================  =====  =====  ======  ============================
-setting                        seed   error  speed   note
-=============================  =====  =====  ======  ============================
-defaults                       0      0.9    0.31
-target (0, 0.03)               0      0.3    0.31
-target (0.03, 0)               0      0.3    0.31
-target (-0.02, 0.02)           0      1.0    0.31
-target (0.02, -0.02)           0      0.3    0.31
-target (0.04, 0.04)            0      0.7    0.33
-seed 1                         1      1.0    0.31    held 4.3 mm off
-seed 2                         12     1.5    0.30    seeds 2-11 tray or no grasp
-striker 10 mm                  0      3.7    0.29    tilted 15 deg in the grip
-striker 10 mm, seed 1          1      0.8    0.30
-striker 14 mm                  0      0.9    0.33
-striker 16 mm                  15     0.7    0.32    seeds 0-14: no rim grasp
-striker 14 mm, seed 1          --     --     --      ValueError: no rim grasp in 1-16
-correct_carry=False            0      4.2    0.32    the held offset remains
-correct_carry=False, seed 1    1      5.2    0.31    fails
-correct_carry=False, seed 2    12     5.5    0.30    fails
-spinning_friction 0            12     7.1    0.33    fails: tilts 13 deg in the grip
-spinning_friction 4 mm         0      0.4    0.30
-friction 0.5                   0      3.7    0.36    board 0.075: slides 88 mm
-friction 1.5                   0      0.1    0.28
-release_clearance 5 mm         0      1.7    0.31
-t_snap 0.1 s                   0      2.7    0.30
-=============================  =====  =====  ======  ============================
+=============================  =====  =====  =====  ====================================
+setting                        plan   error  speed  note
+=============================  =====  =====  =====  ====================================
+defaults                       0      0.1    0.31
+target (0, 0.03)               0      0.4    0.32
+target (0.03, 0)               0      0.2    0.31
+target (-0.02, 0.02)           0      0.3    0.28
+target (0.02, -0.02)           0      0.3    0.29
+target (0.04, 0.04)            0      0.7    0.32
+seed 1                         1      1.8    0.31   held 4.3 mm off
+seed 2                         12     1.5    0.30   seeds 2-11: trays or no grasp
+striker 10 mm                  0      3.7    0.26   tilted 15 deg in the grip
+striker 10 mm, seed 1          1      0.8    0.27
+striker 14 mm                  0      1.1    0.31
+striker 14 mm, seed 1          23     1.6    0.31   seeds 1-22: trays or no grasp
+striker 16 mm                  15     0.7    0.33   seeds 0-14: trays or no grasp
+correct_carry=False            0      3.2    0.31   the held offset stays
+correct_carry=False, seed 1    1      5.9    0.31   fails
+correct_carry=False, seed 2    12     5.5    0.32   fails
+spinning_friction 4 mm         0      0.1    0.31
+spinning_friction 0            12     38.5   0.06   fails: slips 15 mm in the grip
+friction 1.5                   0      0.1    0.24
+friction 0.7                   0      9.0    0.33   fails: slides down the middle finger
+friction 0.5                   0      8.6    0.35   fails: slips out during the carry
+release_clearance 5 mm         0      1.4    0.33
+t_snap 0.1 s                   0      1.6    0.32
+=============================  =====  =====  =====  ====================================
 
-Rim grasps are rarer for thick strikers: among seeds 0-23 they are seeds 0, 1, 8, 9, 12, 14,
-23 (10 mm), 0, 1, 12, 19, 23 (12 mm), 0, 23 (14 mm) and 15 (16 mm).
+So the release holds over targets, planning seeds and strikers 10-16 mm at the default
+frictions, and fails where the grip itself fails (hard fingers, friction 0.7 or less:
+two-finger grips that let the striker slide or tilt before it is let go) or without the
+look (the 3-6 mm the striker settles in the grip). Rim grasps are rarer for thick strikers:
+among seeds 0-23 they are seeds 0, 1, 8, 9, 12, 14, 23 (10 mm), 0, 1, 12, 19, 23 (12 mm),
+0, 23 (14 mm) and 15 (16 mm); every rejected seed costs its planning trial (up to ~30 s).
 
 **The push force.** Impulse-momentum over the contact time ``T``: the thumb's impulse along
 the push line equals ``m v + mu_b int N dt``, the striker's momentum at separation plus
 the board's friction impulse while it slides (``N = m g - F_z``, its weight less the
 thumb's vertical force); on the recorded runs the two sides agree within 1 %. The mean
-force is that impulse over ``T``: at the default push ``m v = 4.6 mN s`` and the friction
-impulse 3.5 mN s over ``T = 0.18 s`` give 0.045 N. The striker rides with the thumb from
+force is that impulse over ``T``: at the default push ``m v = 4.7 mN s`` and the friction
+impulse 3.4 mN s over ``T = 0.18 s`` give 0.045 N. The striker rides with the thumb from
 contact to past mid-stroke, ``T ~ 0.057 m / v`` over the sweep, so the mean force grows
 roughly as ``m v^2 / 0.057 m + mu_b m g``; the peak is the thumb's impact on the resting
 striker,
 ``~m v`` spread over a few 4 ms steps, so it grows about linearly with ``v`` and depends on
 the time step. The paper's 1.25 N, read as the mean force of a push at this separation
-speed (0.31 m/s), implies a contact of ``m v / (1.25 N - mu_b m g) = 3.7 ms``: an impact,
+speed (0.31 m/s), implies a contact of ``m v / (1.25 N - mu_b m g) = 3.8 ms``: an impact,
 one simulation step, not a push; with this stroke a mean of 1.25 N needs ``v ~ 2 m/s``
 (``push_speed`` 3.2 m/s), and a peak of 1.25 N ``v ~ 0.7 m/s`` (``push_speed`` 0.8 m/s).
 Sweep of ``push_speed`` on the default grasp (speed at separation, peak and mean force,
 contact time, impulse over ``m v + mu_b N T``):
 
-===========  =======  ======  ======  ======  =======  ===================================
-push_speed   t_push   speed   peak    mean    T        impulse ratio
+===========  =======  ======  ======  ======  =======  =================================
+push_speed   t_push   speed   peak    mean    T        impulse / (m v + friction)
 (m/s)        (s)      (m/s)   (N)     (N)     (s)
-===========  =======  ======  ======  ======  =======  ===================================
-0.2          0.70     0       0.24    0.010   1.36     no separation (see below)
-0.3          0.47     0.15    0.36    0.029   0.29     0.994
-0.40         0.35     0.31    0.53    0.045   0.18     0.996 (defaults)
-0.6          0.23     0.53    0.55    0.090   0.11     1.001
-0.8          0.18     0.72    1.22    0.158   0.079    1.000
-1.2          0.12     1.01    1.82    0.286   0.058    1.001
-1.6          0.088    1.27    2.11    0.442   0.046    1.001
-2.4          0.059    1.69    3.93    0.797   0.033    1.000
-3.2          0.044    1.98    5.04    1.234   0.025    1.000
-===========  =======  ======  ======  ======  =======  ===================================
+===========  =======  ======  ======  ======  =======  =================================
+0.2          0.70     0       0.26    0.010   1.36     no separation (see below)
+0.3          0.47     0.15    0.38    0.030   0.29     0.994
+0.40         0.35     0.31    0.50    0.045   0.18     1.006 (defaults)
+0.6          0.23     0.53    0.57    0.091   0.11     1.004
+0.8          0.18     0.72    1.21    0.157   0.079    1.000
+1.2          0.12     1.02    1.82    0.287   0.058    1.000
+1.6          0.088    1.27    2.11    0.443   0.046    1.001
+2.4          0.059    1.69    3.93    0.797   0.033    1.001
+3.2          0.044    1.97    5.04    1.232   0.025    1.000
+===========  =======  ======  ======  ======  =======  =================================
 
-Below ``push_speed`` ~0.26 m/s the stroke's deceleration (``5.77 stroke / t_push^2``) stays under the
-board's ``mu_b g = 1.47 m/s^2``: the striker never outruns the thumb and stops with it (a
-push that places, not a shot). Fast shots slide far (1.4 m at 3.2 m/s: the board is 0.8 m
-across, so ``slide_distance`` then includes leaving it).
+Below ``push_speed`` ~0.26 m/s the stroke's deceleration (``5.77 stroke / t_push^2``) stays
+under the board's ``mu_b g = 1.47 m/s^2``: the striker never outruns the thumb and stops
+with it (a push that places, not a shot). Fast shots slide far (``v^2 / (2 mu g)`` is 1.3 m at
+1.97 m/s: the board is 0.8 m across, so ``slide_distance`` then includes leaving it).
 
 Convention:
     World frame z up; the hand starts palm down (identity base orientation), so its root
@@ -211,10 +218,10 @@ _LET_GO = 5e-4
 _LET_GO_STEPS = (-0.12, -0.06, -0.03, 0.0, 0.03, 0.06, 0.12)
 #: Planning seeds tried, and the largest tilt (deg) from horizontal of a grasping finger's
 #: contact normal (more: the finger is under the striker's face).
-_N_SEEDS, _MAX_TRAY = 16, 60.0
+_N_SEEDS, _MAX_TRAY = 24, 60.0
 #: Depth (m) below the hand's root of the slab that measures the fingers' lowest points.
 _FLOOR = 0.2
-#: Half the board's side (m): a carrom board, so fast shots slide out on it.
+#: Half the board's side (m): 0.8 m square, about a carrom board.
 _BOARD = 0.4
 #: Grid steps (fractions of each actuator's range) of the pushing finger's posture search.
 _PUSH_STEPS = tuple(i / 6 for i in range(7))
@@ -467,7 +474,7 @@ def carrom_task(hand="dexmart", *, seed: int = 0, snapshots: str | Path | None =
 
     Args:
         hand: hand name or ``Hand``.
-        seed: planning seeds ``seed .. seed + 15`` (the first rim grasp, module docstring)
+        seed: planning seeds ``seed .. seed + 23`` (the first rim grasp, module docstring)
             and the scene's seed.
         snapshots, gif, camera: images (see :meth:`experiments.scenes.runner.Scene.run`;
             the default camera looks down on the board).
