@@ -361,8 +361,10 @@ def run_reproduce(out: Path, *, hands: Sequence[str], small: bool, seed: int, qu
     lines += [f"- [{k}]({p.relative_to(out)})" for k, p in images.items()]
     lines += ["", "## Table II", "", md_path.read_text().split("\n", 2)[2], "",
               "## PyBullet scenes", "",
+              "Real-time factors: simulated seconds per second of the stepping loop, by wall "
+              "clock and by this process's CPU time (the fair figure on a shared machine).", "",
               "| hand | object | task | grasp type | dropped | max displacement mm | "
-              "real-time factor | files |", "|---|---|---|---|---|---|---|---|"]
+              "real-time factor (wall / cpu) | files |", "|---|---|---|---|---|---|---|---|"]
     for h, o, task, summ, p in scene_rows:
         if p is None:
             lines.append(f"| {h} | {o} | {task} | error: {summ['error']} | | | | |")
@@ -370,7 +372,8 @@ def run_reproduce(out: Path, *, hands: Sequence[str], small: bool, seed: int, qu
         rel = p.relative_to(out)
         lines.append(f"| {h} | {o} | {task} | {summ.get('grasp_type')} | "
                      f"{summ.get('drop_dropped')} | {1000 * summ.get('displacement_max', 0):.2f} | "
-                     f"{summ.get('real_time_factor', 0):.1f} | {_files_cell(rel)} |")
+                     f"{summ.get('real_time_factor', 0):.1f} / "
+                     f"{summ.get('real_time_factor_cpu', 0):.1f} | {_files_cell(rel)} |")
     if executed:
         lines += ["", "### Table II grasps executed in PyBullet", "",
                   "The adapted joint trajectories, a 2 mm squeeze, then a 2 s hold under "
