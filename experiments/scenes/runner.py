@@ -134,8 +134,11 @@ class Scene:
             Barrett hand.
         breakaway_error: joint lag (rad) that counts as blocked.
         solver_iterations: PyBullet constraint-solver iterations per step (at most).
-        solver_residual: the solver stops early below this residual (PyBullet's default
-            1e-7 buys no accuracy here: 1e-4 gives the same hold and ~20 % faster steps).
+        solver_residual: the solver stops early below this residual (a sum of squared
+            impulse changes). 1e-4 gives the same tripod hold of a 50 g sphere as
+            PyBullet's default 1e-7 with ~20 % faster steps; light or loosely held bodies
+            need the default (the jar task's 30 g lid turns while the fingers close on it
+            at 1e-4).
         object_noise: std (m) of a Gaussian perturbation of the object's initial position
             (0: none), drawn from ``seed``.
         seed: seed of the scene's ``torch.Generator`` (the only randomness; PyBullet DIRECT
