@@ -17,7 +17,7 @@ from .task_carrom import carrom_task
 from .task_jar import LidStop, jar_task
 from .task_latch import latch_task
 from .task_pour import axis_deviation, pour_base_poses
-from .task_priority import priority_task
+from .task_priority import PoseFeedback, TripodGrip, priority_task, tripod_grip
 from .tasks import (ExecutableGrasp, SceneTrajectory, TaskOutcome, grasp_trajectory,
                     judge_criteria, make_object, object_motion_trajectory,
                     plan_executable_grasp, pouring_task, run_grasp_scene)
@@ -29,4 +29,4 @@ __all__ = ["Scene", "SceneResult", "StepContacts", "StepState", "BodyRecord", "C
            "ExecutableGrasp", "SceneTrajectory", "grasp_trajectory", "make_object",
            "object_motion_trajectory", "plan_executable_grasp", "run_grasp_scene",
            "run_adapted_scene", "TaskOutcome", "judge_criteria", "pouring_task", "jar_task", "latch_task",
-           "priority_task", "carrom_task", "LidStop", "axis_deviation", "pour_base_poses"]
+           "priority_task", "carrom_task", "LidStop", "PoseFeedback", "TripodGrip", "tripod_grip", "axis_deviation", "pour_base_poses"]
