@@ -106,7 +106,8 @@ class PyBulletHand:
         joint_refs: ``(body, PyBullet joint index)`` of each of ``hand.joint_names``.
         link_refs: ``{link_name: (body, PyBullet link index)}`` (the root link is -1).
         link_indices: ``{link_name: index}``, a hand-wide link numbering: PyBullet's link
-            index when not split (the root is -1), else the order of the links in the URDF.
+            index when not split (the root is -1), else the links numbered part after part
+            (palm first, then the fingers in URDF order), each part in PyBullet's order.
         joint_indices: ``link_indices`` of each joint's child link (PyBullet's joint index
             when not split).
         joint_links: the child link name of each joint.
