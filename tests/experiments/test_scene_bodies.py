@@ -9,15 +9,9 @@ import torch
 
 from experiments.scenes.runner import Scene
 from experiments.scenes.tasks import grasp_trajectory, plan_executable_grasp
-from hand_models.hand import load_hand
 from hand_models.objects import Cube, Sphere
 
 MASS, MU, FORCE = 0.05, 1.0, 0.3
-
-
-@pytest.fixture(scope="module")
-def dexmart():
-    return load_hand("dexmart")
 
 
 def _scene(hand, obj, **kw):

@@ -9,16 +9,10 @@ import pytest
 import torch
 
 from experiments.scenes.task_carrom import PAPER_PUSH_FORCE, carrom_task, push_forces
-from hand_models.hand import load_hand
 
 # the task's defaults: striker mass and thickness, board x striker friction, gravity
 MASS, HEIGHT, MU, G = 0.015, 0.012, 0.15, 9.81
 TARGET = (0.03, 0.02)
-
-
-@pytest.fixture(scope="module")
-def dexmart():
-    return load_hand("dexmart")
 
 
 @pytest.fixture(scope="module")

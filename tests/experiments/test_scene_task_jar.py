@@ -13,16 +13,10 @@ import torch
 from experiments.motion import axis_angle_to_matrix
 from experiments.scenes.runner import StepState
 from experiments.scenes.task_jar import JarScene, LidStop, jar_task, lid_turn_from_poses
-from hand_models.hand import load_hand
 from hand_models.objects import Cylinder, Sphere
 from hand_models.pybullet_io import pose_to_matrix
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def dexmart():
-    return load_hand("dexmart")
 
 
 @pytest.fixture(scope="module")

@@ -14,15 +14,9 @@ from experiments.scenes.runner import Scene
 from experiments.scenes.task_latch import (PAPER_FORCE_RATE, add_latch, fingertip_force,
                                            force_rate, latch_task, latch_travel)
 from experiments.scenes.tasks import judge_criteria
-from hand_models.hand import load_hand
 from hand_models.objects import Cube
 
 torch.set_num_threads(1)
-
-
-@pytest.fixture(scope="module")
-def dexmart():
-    return load_hand("dexmart")
 
 
 @pytest.fixture(scope="module")

@@ -9,15 +9,9 @@ import torch
 
 from experiments.motion import axis_angle_to_matrix
 from experiments.scenes.task_pour import axis_deviation, pour_base_poses, pouring_task
-from hand_models.hand import load_hand
 from hand_models.objects import Sphere
 
 DEG = math.pi / 180.0
-
-
-@pytest.fixture(scope="module")
-def dexmart():
-    return load_hand("dexmart")
 
 
 @pytest.fixture(scope="module")

@@ -22,11 +22,6 @@ from hand_models.hand import load_hand
 
 
 @pytest.fixture(scope="module")
-def dexmart():
-    return load_hand("dexmart")
-
-
-@pytest.fixture(scope="module")
 def outcome(dexmart, tmp_path_factory):
     return priority_task(dexmart, seed=0, snapshots=tmp_path_factory.mktemp("priority"))
 

@@ -11,13 +11,7 @@ import torch
 from experiments.motion import axis_angle_to_matrix
 from experiments.scenes.analysis import rotation_vector
 from experiments.scenes.runner import Scene, interpolate_poses
-from hand_models.hand import load_hand
 from hand_models.objects import Sphere
-
-
-@pytest.fixture(scope="module")
-def dexmart():
-    return load_hand("dexmart")
 
 
 def test_interpolate_poses_geodesic():
